@@ -1,0 +1,46 @@
+"""Timing helpers shared by the benchmark scripts (jit, warm-up, block until ready, median of repeats)."""
+import resource
+import statistics
+import time
+
+import delightmono_jax  # noqa: F401  (XLA flags before JAX initialises)
+import jax
+import jax.numpy as jnp
+
+
+def time_fn(fn, *args, repeats: int = 5, warmup: int = 1) -> float:
+  """Median wall time in seconds of ``fn(*args)`` (already jitted), after ``warmup`` calls."""
+  for _ in range(warmup):
+    jax.block_until_ready(fn(*args))
+  times = []
+  for _ in range(repeats):
+    start = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    times.append(time.perf_counter() - start)
+  return statistics.median(times)
+
+
+def compile_seconds(fn, *args) -> tuple[float, object]:
+  """Lowers and compiles ``jax.jit(fn)`` for ``args``; returns (seconds, compiled)."""
+  start = time.perf_counter()
+  compiled = jax.jit(fn).lower(*args).compile()
+  return time.perf_counter() - start, compiled
+
+
+def flops_of(compiled) -> float:
+  analysis = compiled.cost_analysis()
+  if isinstance(analysis, (list, tuple)):
+    analysis = analysis[0]
+  return float(analysis.get("flops", 0.0)) if analysis else 0.0
+
+
+def matmul_flops_per_second(n: int = 2048, repeats: int = 5) -> float:
+  """This machine's f32 matmul throughput (FLOP/s), measured now."""
+  a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+  b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+  seconds = time_fn(jax.jit(jnp.matmul), a, b, repeats=repeats)
+  return 2.0 * n**3 / seconds
+
+
+def peak_rss_mib() -> float:
+  return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

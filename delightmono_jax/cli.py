@@ -1,0 +1,48 @@
+"""`delightmono <command>`: one entry point, subcommands implemented in the modules that own them.
+
+Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only
+when their command runs, so ``delightmono --help`` stays fast.
+"""
+import argparse
+import importlib
+import sys
+
+import delightmono_jax
+
+COMMANDS = {
+    "synth": ("delightmono_jax.data.synthetic.cli", "render the built-in synthetic endoscope dataset"),
+    "prepare": ("delightmono_jax.data.prepare_cli", "convert SCARED, Hamlyn or a video into the project's layout"),
+    "import-weights": ("delightmono_jax.weights.cli", "convert torchvision / Monodepth2 weights to a checkpoint"),
+    "train": ("delightmono_jax.train.cli", "train a config (DeLightMono, the baseline or an ablation)"),
+    "evaluate": ("delightmono_jax.eval.evaluate_cli", "score a checkpoint on a split under a named protocol"),
+    "predict": ("delightmono_jax.eval.predict_cli", "run a checkpoint over frames or a video; depth, maps, point clouds"),
+}
+
+
+def _parser() -> argparse.ArgumentParser:
+  parser = argparse.ArgumentParser(
+      prog="delightmono",
+      description="DeLightMono-JAX: self-supervised endoscopic depth with illumination decoupling.")
+  parser.add_argument("--version", action="version", version=f"%(prog)s {delightmono_jax.__version__}")
+  sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+  for name, (module, help_text) in COMMANDS.items():
+    sub.add_parser(name, help=help_text, add_help=False)
+  return parser
+
+
+def main(argv=None) -> int:
+  argv = list(sys.argv[1:] if argv is None else argv)
+  if argv and argv[0] in COMMANDS:
+    name = argv[0]
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"delightmono {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    return module.run(parser.parse_args(argv[1:])) or 0
+  parser = _parser()
+  args = parser.parse_args(argv)
+  parser.print_help()
+  return 0 if args.command is None else 2
+
+
+if __name__ == "__main__":
+  sys.exit(main())
