@@ -1,0 +1,30 @@
+"""Orbax checkpoints of (possibly partial) dicts of variable groups, e.g. ``{'depth': ..., 'pose': ...}``."""
+import pathlib
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+
+def check_new_directory(directory) -> pathlib.Path:
+  """-> the absolute path; raises ValueError if something is already there (checkpoints are never overwritten)."""
+  path = pathlib.Path(directory).resolve()
+  if path.exists():
+    raise ValueError(f"checkpoint directory {str(path)!r} already exists; give a new path")
+  return path
+
+
+def save_variables(directory, groups: dict) -> None:
+  """Writes ``groups`` (nested dicts of arrays) to a new orbax checkpoint at ``directory``."""
+  path = check_new_directory(directory)
+  checkpointer = ocp.StandardCheckpointer()
+  checkpointer.save(path, jax.tree.map(np.asarray, groups))
+  checkpointer.wait_until_finished()
+
+
+def load_variables(directory) -> dict:
+  """-> the saved groups as nested dicts of numpy arrays."""
+  path = pathlib.Path(directory).resolve()
+  if not path.is_dir():
+    raise FileNotFoundError(f"checkpoint directory {str(path)!r} does not exist")
+  return jax.tree.map(np.asarray, ocp.StandardCheckpointer().restore(path))

@@ -1,0 +1,47 @@
+"""Reading torch-named state dicts from disk: .npz, .safetensors, and .pth/.pt if torch is installed."""
+import pathlib
+
+import numpy as np
+
+TORCH_SUFFIXES = (".pth", ".pt")
+SUFFIXES = (".npz", ".safetensors") + TORCH_SUFFIXES
+
+
+def load_state_dict(path) -> dict[str, np.ndarray]:
+  """-> ``{torch name: numpy array}``. A torch file is read with ``torch.load(weights_only=True)`` (no pickled
+  code runs); its non-tensor entries (e.g. Monodepth2's ``height``/``width``) are dropped. Nothing is downloaded."""
+  file = pathlib.Path(path)
+  if not file.is_file():
+    raise FileNotFoundError(f"weights file {str(file)!r} does not exist")
+  suffix = file.suffix.lower()
+  if suffix == ".npz":
+    with np.load(file, allow_pickle=False) as data:
+      return {k: data[k] for k in data.files}
+  if suffix == ".safetensors":
+    from safetensors.numpy import load_file
+    return load_file(str(file))
+  if suffix in TORCH_SUFFIXES:
+    return _load_torch(file)
+  raise ValueError(f"weights file {str(file)!r}: got suffix {suffix!r}, expected one of {', '.join(SUFFIXES)}")
+
+
+def _load_torch(file: pathlib.Path) -> dict[str, np.ndarray]:
+  try:
+    import torch
+  except ImportError:
+    raise ValueError(f"weights file {str(file)!r}: reading a torch file needs torch installed; or convert it to "
+                     ".safetensors or .npz first") from None
+  data = torch.load(file, map_location="cpu", weights_only=True)
+  if not isinstance(data, dict):
+    raise ValueError(f"weights file {str(file)!r}: got a {type(data).__name__}, expected a state dict")
+  return {k: v.detach().float().numpy() if v.is_floating_point() else v.numpy()
+          for k, v in data.items() if isinstance(v, torch.Tensor)}
+
+
+def find_weights_file(directory, stem: str) -> pathlib.Path:
+  """``DIR/stem`` with one of the readable suffixes (Monodepth2 folders: encoder, depth, pose_encoder, pose)."""
+  folder = pathlib.Path(directory)
+  for suffix in SUFFIXES:
+    if (folder / f"{stem}{suffix}").is_file():
+      return folder / f"{stem}{suffix}"
+  raise FileNotFoundError(f"{str(folder)!r} has no {stem}{{{','.join(SUFFIXES)}}}")
