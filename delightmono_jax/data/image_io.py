@@ -1,0 +1,97 @@
+"""Reading frames, depth maps and intrinsics files, with errors that name the file."""
+import json
+import os
+
+import cv2
+import numpy as np
+
+from delightmono_jax.data import intrinsics
+
+_INTRINSICS_FIELDS = ("fx", "fy", "cx", "cy", "width", "height")
+
+
+def read_rgb(path: str, where: str = "") -> np.ndarray:
+  """PNG/JPG -> uint8 ``[H, W, 3]`` RGB. ``where`` (``split:line``) is added to the error message."""
+  suffix = f" (named by {where})" if where else ""
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"frame {path!r} does not exist{suffix}")
+  image = cv2.imread(path, cv2.IMREAD_COLOR)
+  if image is None:
+    raise ValueError(f"frame {path!r} cannot be decoded as an image{suffix}")
+  return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def write_rgb(path: str, image: np.ndarray) -> None:
+  """uint8 ``[H, W, 3]`` RGB -> PNG/JPG (cv2 stores BGR)."""
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  if not cv2.imwrite(path, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR)):
+    raise ValueError(f"cannot write image {path!r}")
+
+
+def read_depth_png(path: str, scale: float = 1.0) -> np.ndarray:
+  """16-bit PNG -> float32 ``[H, W]`` depth = value / scale (0 = invalid)."""
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"depth map {path!r} does not exist")
+  depth = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+  if depth is None or depth.ndim != 2:
+    raise ValueError(f"depth map {path!r} is not a single-channel image")
+  return depth.astype(np.float32) / scale
+
+
+def read_scene_points_z(path: str) -> np.ndarray:
+  """SCARED ``scene_points*.tiff`` (3 float channels X, Y, Z in mm, left view on top of the right one) ->
+  float32 ``[H/2, W]`` Z of the left view. cv2 returns the channels reversed (BGR order), so Z is channel 0."""
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"ground-truth file {path!r} does not exist")
+  points = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+  if points is None or points.ndim != 3 or points.shape[2] != 3:
+    raise ValueError(f"ground-truth file {path!r} is not a 3-channel scene_points TIFF")
+  z = points[: points.shape[0] // 2, :, 0].astype(np.float32)
+  return np.nan_to_num(z, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
+  """Area interpolation when shrinking, bilinear when enlarging; identity at the same size."""
+  h, w = image.shape[:2]
+  if (h, w) == (height, width):
+    return image
+  interpolation = cv2.INTER_AREA if height <= h and width <= w else cv2.INTER_LINEAR
+  return cv2.resize(image, (width, height), interpolation=interpolation)
+
+
+def read_intrinsics_json(path: str):
+  """``intrinsics.json`` -> (K normalised float32 [3, 3], (height, width) it was measured at).
+
+  Fields: ``fx, fy, cx, cy`` normalised (row 0 / width, row 1 / height) and ``width, height`` in pixels;
+  ``"normalized": false`` means fx..cy are pixels at width x height instead.
+  """
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"intrinsics file {path!r} does not exist")
+  try:
+    with open(path) as f:
+      data = json.load(f)
+  except json.JSONDecodeError as e:
+    raise ValueError(f"intrinsics file {path!r}: not valid JSON (line {e.lineno}: {e.msg})") from e
+  missing = [k for k in _INTRINSICS_FIELDS if k not in data] if isinstance(data, dict) else _INTRINSICS_FIELDS
+  if missing:
+    raise ValueError(f"intrinsics file {path!r}: missing field(s) {', '.join(missing)}; expected "
+                     f"{{\"fx\", \"fy\", \"cx\", \"cy\"}} (normalised by width/height) and \"width\", \"height\"")
+  try:
+    values = {k: float(data[k]) for k in _INTRINSICS_FIELDS}
+  except (TypeError, ValueError) as e:
+    raise ValueError(f"intrinsics file {path!r}: fields {_INTRINSICS_FIELDS} must be numbers, got {data}") from e
+  height, width = int(values["height"]), int(values["width"])
+  if height <= 0 or width <= 0 or values["fx"] <= 0 or values["fy"] <= 0:
+    raise ValueError(f"intrinsics file {path!r}: fx, fy, width, height must be positive, got {data}")
+  k = intrinsics.matrix(values["fx"], values["fy"], values["cx"], values["cy"])
+  if data.get("normalized", True) is False:
+    k = intrinsics.pixels_to_normalised(k, height, width)
+  return k, (height, width)
+
+
+def write_intrinsics_json(path: str, k_norm: np.ndarray, height: int, width: int, **extra) -> None:
+  os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+  data = {"fx": float(k_norm[0, 0]), "fy": float(k_norm[1, 1]), "cx": float(k_norm[0, 2]),
+          "cy": float(k_norm[1, 2]), "width": int(width), "height": int(height), **extra}
+  with open(path, "w") as f:
+    json.dump(data, f, indent=2)

@@ -1,0 +1,44 @@
+"""The built-in synthetic endoscope on disk (layout in the synthetic renderer's docs and common.md).
+
+``DIR/seq_000/rgb/{i:06d}.png``, ``intrinsics.json``, ``depth/{i:06d}.npy`` (mm, 0 invalid),
+``maps/{i:06d}.npz`` (albedo, illumination, ...), ``poses.npy`` (camera-to-world [N, 4, 4]);
+split lines ``seq_000<TAB>17<TAB>l`` with 0-based frame indices.
+"""
+import os
+
+import numpy as np
+
+from delightmono_jax.data import splits
+from delightmono_jax.data.sequence import SplitDataset
+
+
+class SyntheticDataset(SplitDataset):
+
+  def _file(self, sequence, folder, frame, ext):
+    return os.path.join(self.root, sequence, folder, splits.synthetic_frame_name(frame) + ext)
+
+  def frame_path(self, sequence, frame, side):
+    return self._file(sequence, "rgb", frame, ".png")
+
+  def camera(self, sequence):
+    return self.intrinsics_json(sequence)[0]
+
+  def reference_size(self, sequence):
+    return self.intrinsics_json(sequence)[1]
+
+  def ground_truth_of(self, sample):
+    seq, n = sample.sequence, sample.frame
+    depth_path = self._file(seq, "depth", n, ".npy")
+    if not os.path.isfile(depth_path):
+      raise FileNotFoundError(f"{sample.where()}: ground-truth depth {depth_path!r} does not exist")
+    gt = {"depth_gt": np.load(depth_path).astype(np.float32)}
+    maps_path = self._file(seq, "maps", n, ".npz")
+    if os.path.isfile(maps_path):
+      with np.load(maps_path) as maps:
+        gt["albedo_gt"] = maps["albedo"].astype(np.float32)
+        gt["illumination_gt"] = maps["illumination"].astype(np.float32)
+    poses_path = os.path.join(self.root, seq, "poses.npy")
+    if os.path.isfile(poses_path):
+      poses = np.load(poses_path, mmap_mode="r")
+      gt["pose_gt"] = np.stack([poses[n + o] for o in self.frame_offsets]).astype(np.float32)
+    return gt
