@@ -1,0 +1,6 @@
+"""Evaluation and inference: protocols, depth/pose/decomposition scores, exports, `evaluate` and `predict`.
+
+protocols (which pixels, which scale), depth_eval (metrics + CIs), stratified (by illumination), decomposition
+(reflectance / light field vs synthetic ground truth), pose_eval (snippet ATE, Sim(3) ATE/RPE, TUM), export
+(PLY, PNGs, reports), inference (the jitted model call), evaluate_cli / predict_cli (the commands).
+"""

@@ -1,0 +1,110 @@
+"""`delightmono evaluate`: score a checkpoint's depth on a split under a named protocol.
+
+Prints the protocol, the frame counts, the scale ratios and a table (the paper's column order, 95% CIs), then the
+errors by illumination quartile (ground-truth illumination on synthetic data, image brightness otherwise) and, on
+synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (everything) and PREFIX.csv
+(one row per line of the table).
+"""
+import argparse
+
+import numpy as np
+
+from delightmono_jax.data import build_dataset, pipeline
+from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified
+
+DEFAULT_PROTOCOL = {"scared": "scared_af", "hamlyn": "hamlyn_endodac", "synthetic": "synthetic"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+  parser.add_argument("--checkpoint", required=True, help="training workdir or checkpoint directory")
+  parser.add_argument("--data", required=True, help="dataset root")
+  parser.add_argument("--split", default="test", help="split name: DATA/splits/{split}_files.txt")
+  parser.add_argument("--dataset", choices=sorted(DEFAULT_PROTOCOL), help="default: the checkpoint config's")
+  parser.add_argument("--protocol", choices=sorted(protocols.PRESETS),
+                      help="default: scared_af / hamlyn_endodac / synthetic by dataset")
+  parser.add_argument("--scaling", choices=protocols.SCALINGS, help="override the protocol's scaling")
+  parser.add_argument("--scale-scope", choices=protocols.SCALE_SCOPES, help="override the protocol's scale scope")
+  parser.add_argument("--batch-size", type=int, default=8)
+  parser.add_argument("--out", help="FILE_PREFIX for FILE_PREFIX.json and FILE_PREFIX.csv")
+
+
+def choose_protocol(args, dataset_kind: str) -> protocols.Protocol:
+  overrides = {k: v for k, v in (("scaling", args.scaling), ("scale_scope", args.scale_scope)) if v}
+  return protocols.get_protocol(args.protocol or DEFAULT_PROTOCOL[dataset_kind], **overrides)
+
+
+def collect(dataset, predictor: inference.InferenceFn, batch_size: int) -> dict:
+  """Runs the model over the dataset -> lists per frame (gt depth, disparity, sequence, illumination value, and
+  where the data has them albedo/illumination maps with the predicted reflectance and light field)."""
+  frames = {"gt": [], "disp": [], "sequence": [], "strata": [], "reflectance": [], "albedo": [], "light": [],
+            "illumination": []}
+  for batch in pipeline.eval_batches(dataset, batch_size):
+    images = batch["images"][:, 0]
+    outputs = predictor(images)
+    for i in np.flatnonzero(batch["mask"]):
+      gt = batch["depth_gt"][i]
+      frames["gt"].append(gt)
+      frames["disp"].append(outputs["disp"][i])
+      frames["sequence"].append(dataset.samples[int(batch["index"][i])].sequence)
+      if "illumination_gt" in batch:
+        frames["strata"].append(batch["illumination_gt"][i])
+      else:
+        frames["strata"].append(stratified.brightness(images[i] / 255.0))
+      if "albedo_gt" in batch and "illumination_gt" in batch:
+        frames["reflectance"].append(outputs["reflectance"][i])
+        frames["albedo"].append(batch["albedo_gt"][i])
+        frames["light"].append(outputs["light"][i])
+        frames["illumination"].append(batch["illumination_gt"][i])
+  return frames
+
+
+def evaluate(args, cfg, predictor: inference.InferenceFn) -> dict:
+  """The run behind ``run`` with the model given (tests inject one); returns the report it prints and saves."""
+  kind = args.dataset or cfg.data.dataset
+  if kind not in DEFAULT_PROTOCOL:
+    raise ValueError(f"--dataset {kind!r}: evaluation needs ground truth; expected one of {sorted(DEFAULT_PROTOCOL)}")
+  protocol = choose_protocol(args, kind)
+  dataset = build_dataset(kind, args.data, args.split, cfg.data.height, cfg.data.width, frame_offsets=(0,),
+                          augment=False, ground_truth=True)
+  frames = collect(dataset, predictor, args.batch_size)
+  result = depth_eval.evaluate_depth(frames["gt"], frames["disp"], protocol, frames["sequence"])
+  strata = stratified.stratified_errors(frames["gt"], frames["disp"], frames["strata"], protocol,
+                                        sequences=frames["sequence"])
+  strata["source"] = "illumination_gt" if kind == "synthetic" else "image brightness (mean RGB)"
+  report = {"checkpoint": args.checkpoint, "data": args.data, "split": args.split, "dataset": kind,
+            "config": cfg.name, "depth": result.to_dict(), "illumination_strata": strata}
+  if frames["albedo"]:
+    report["decomposition"] = decomposition.decomposition_scores(frames["reflectance"], frames["albedo"],
+                                                                 frames["light"], frames["illumination"])
+  print(result.table())
+  print(f"by illumination quartile ({strata['source']}):")
+  for b, entry in enumerate(strata["bins"]):
+    if "metrics" in entry:
+      print(f"  q{b + 1} [{entry['range'][0]:.3g}, {entry['range'][1]:.3g}] "
+            + " ".join(f"{n}={entry['metrics'][n]:.4f}" for n in ("abs_rel", "rmse", "a1")))
+  if "decomposition" in report:
+    print("decomposition: " + ", ".join(f"{k}={v:.4f}" for k, v in report["decomposition"].items()
+                                        if k != "num_frames"))
+  if args.out:
+    write_reports(args.out, report, result)
+  return report
+
+
+def write_reports(prefix: str, report: dict, result: depth_eval.DepthResult) -> None:
+  """PREFIX.json (the whole report) and PREFIX.csv (mean, CI bounds, and one row per illumination bin)."""
+  common = {"num_frames": result.num_frames, "protocol": result.protocol.name}
+  rows = [dict(row="mean", **result.metrics, **common),
+          dict(row="ci95_lo", **{k: v[0] for k, v in result.ci95.items()}, **common),
+          dict(row="ci95_hi", **{k: v[1] for k, v in result.ci95.items()}, **common)]
+  for b, entry in enumerate(report["illumination_strata"]["bins"]):
+    if "metrics" in entry:
+      rows.append(dict(row=f"illumination_q{b + 1}", **entry["metrics"], num_frames=entry["num_frames"],
+                       protocol=result.protocol.name))
+  export.write_json(f"{prefix}.json", report)
+  export.write_metrics_csv(f"{prefix}.csv", rows, extra_columns=("num_frames", "protocol"))
+
+
+def run(args) -> int:
+  cfg, predictor = inference.load_predictor(args.checkpoint)
+  evaluate(args, cfg, predictor)
+  return 0

@@ -1,0 +1,148 @@
+"""Files out of a prediction: point clouds, depth images, maps, and score reports.
+
+Formats (documented here because users read these files with other tools):
+- depth PNG: uint16, ``round(DEPTH_PNG_SCALE * depth)`` (256 per unit, as the synthetic data's ``depth_png``; in
+  mm when the depth is in mm), 0 = invalid, depths above 65535 / 256 = 255.996 units saturate.
+- colour depth PNG: the disparity (1/depth) normalised per frame from its minimum to its 95th percentile
+  (Monodepth2's ``test_simple.py``), clipped, through OpenCV's ``COLORMAP_MAGMA``: near is bright yellow, far is
+  black.
+- reflectance PNG: R in [0, 1] as 8-bit RGB; illumination PNG: the light field L in (0, 1] as 8-bit grey
+  (``round(255 L)``, not normalised, so frames compare).
+- ``.ply``: x y z float32 in the camera frame (x right, y down, z forward, depth units) and r g b uint8,
+  binary little-endian or ascii.
+- reports: JSON, and CSV whose metric columns follow the paper: abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3.
+"""
+import csv
+import io
+import json
+import os
+import pathlib
+import tempfile
+
+import cv2
+import numpy as np
+
+from delightmono_jax.ops import geometry
+from delightmono_jax.ops.metrics import METRIC_NAMES
+
+DEPTH_PNG_SCALE = 256.0
+COLORMAP = cv2.COLORMAP_MAGMA
+
+
+def depth_to_points(depth, K) -> np.ndarray:
+  """depth [H, W] or [H, W, 1], K [3, 3] pixels -> camera-frame points [H, W, 3] (``ops.geometry.backproject``)."""
+  depth = np.asarray(depth, np.float32).reshape(np.shape(depth)[:2] + (1,))
+  inv_K = np.linalg.inv(np.asarray(K, np.float64)).astype(np.float32)
+  return np.asarray(geometry.backproject(depth[None], inv_K[None]))[0]
+
+
+def write_ply(path, points, colors=None, binary: bool = True) -> None:
+  """points [..., 3] float, colors [..., 3] uint8 RGB (optional) -> a .ply file (non-finite points dropped)."""
+  points = np.asarray(points, np.float32).reshape(-1, 3)
+  colors = None if colors is None else np.asarray(colors, np.uint8).reshape(-1, 3)
+  if colors is not None and len(colors) != len(points):
+    raise ValueError(f"{len(colors)} colours for {len(points)} points")
+  keep = np.isfinite(points).all(1)
+  points = points[keep]
+  fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+  if colors is not None:
+    colors = colors[keep]
+    fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+  vertices = np.empty(len(points), dtype=fields)
+  for i, axis in enumerate("xyz"):
+    vertices[axis] = points[:, i]
+  if colors is not None:
+    for i, channel in enumerate(("red", "green", "blue")):
+      vertices[channel] = colors[:, i]
+  header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0", f"element vertex {len(points)}"]
+  header += [f"property {'float' if kind == '<f4' else 'uchar'} {name}" for name, kind in fields]
+  header.append("end_header")
+  with open(path, "wb") as f:
+    f.write(("\n".join(header) + "\n").encode("ascii"))
+    if binary:
+      f.write(vertices.tobytes())
+    else:
+      fmt = ["%.6f"] * 3 + (["%d"] * 3 if colors is not None else [])
+      np.savetxt(f, np.stack([vertices[name].astype(np.float64) for name, _ in fields], 1), fmt=fmt)
+
+
+def read_ply(path) -> tuple[np.ndarray, np.ndarray | None]:
+  """Reads what :func:`write_ply` writes -> (points [N, 3] float32, colours [N, 3] uint8 or None)."""
+  data = pathlib.Path(path).read_bytes()
+  end = data.index(b"end_header\n") + len(b"end_header\n")
+  header = data[:end].decode("ascii").splitlines()
+  count = int(next(line for line in header if line.startswith("element vertex")).split()[-1])
+  names = [line.split()[-1] for line in header if line.startswith("property")]
+  fields = [(n, "<f4" if n in "xyz" else "u1") for n in names]
+  if "binary_little_endian" in header[1]:
+    vertices = np.frombuffer(data[end:], dtype=fields, count=count)
+  else:
+    table = np.loadtxt(data[end:].decode("ascii").splitlines(), ndmin=2)
+    vertices = np.empty(count, dtype=fields)
+    for i, (name, _) in enumerate(fields):
+      vertices[name] = table[:, i]
+  points = np.stack([vertices[a] for a in "xyz"], 1)
+  colors = np.stack([vertices[c] for c in ("red", "green", "blue")], 1) if "red" in names else None
+  return points, colors
+
+
+def depth_png(depth) -> np.ndarray:
+  """depth [H, W(, 1)] -> uint16 [H, W], ``round(256 * depth)``, non-finite or <= 0 -> 0."""
+  depth = np.asarray(depth, np.float64).reshape(np.shape(depth)[:2])
+  scaled = np.where(np.isfinite(depth) & (depth > 0), np.round(depth * DEPTH_PNG_SCALE), 0)
+  return np.clip(scaled, 0, 65535).astype(np.uint16)
+
+
+def colorize_depth(depth) -> np.ndarray:
+  """depth [H, W(, 1)] -> BGR uint8 [H, W, 3] (see the module docstring for the mapping)."""
+  disp = 1.0 / np.asarray(depth, np.float64).reshape(np.shape(depth)[:2])
+  lo, hi = disp.min(), np.percentile(disp, 95)
+  normalised = np.clip((disp - lo) / max(hi - lo, 1e-12), 0, 1)
+  return cv2.applyColorMap(np.round(255 * normalised).astype(np.uint8), COLORMAP)
+
+
+def to_bgr8(image) -> np.ndarray:
+  """RGB [H, W, 3] or grey [H, W(, 1)] in [0, 1] -> uint8 BGR / grey for ``cv2.imwrite``."""
+  image = np.asarray(image, np.float32)
+  if image.ndim == 3 and image.shape[-1] == 1:
+    image = image[..., 0]
+  out = np.round(np.clip(image, 0, 1) * 255).astype(np.uint8)
+  return out[..., ::-1] if out.ndim == 3 else out
+
+
+def write_image(path, image) -> None:
+  """cv2.imwrite that raises instead of returning False."""
+  if not cv2.imwrite(str(path), image):
+    raise ValueError(f"could not write image {path}")
+
+
+def _atomic_write_text(path, text: str) -> None:
+  path = pathlib.Path(path)
+  path.parent.mkdir(parents=True, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+  with os.fdopen(fd, "w") as f:
+    f.write(text)
+  os.replace(tmp, path)
+
+
+def write_json(path, report: dict) -> None:
+  """Writes a report (atomically: a reader never sees half a file)."""
+  _atomic_write_text(path, json.dumps(report, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(value):
+  if isinstance(value, np.generic):
+    return value.item()
+  if isinstance(value, np.ndarray):
+    return value.tolist()
+  raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def write_metrics_csv(path, rows: list[dict], extra_columns=()) -> None:
+  """rows of {"row": label, abs_rel ... a3, extra...} -> CSV with the paper's column order after the label."""
+  columns = ["row", *METRIC_NAMES, *extra_columns]
+  buffer = io.StringIO(newline="")
+  writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
+  writer.writeheader()
+  writer.writerows(rows)
+  _atomic_write_text(path, buffer.getvalue())

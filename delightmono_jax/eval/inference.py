@@ -1,0 +1,83 @@
+"""The model side of evaluation and prediction: images -> disparity, depth, reflectance, light field.
+
+One ``jax.jit`` program per batch shape (callers pad the last batch so that a run compiles once); the variables
+are an argument, not a constant folded into the program.
+"""
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from delightmono_jax import models
+from delightmono_jax.ops import illumination
+from delightmono_jax.ops.metrics import disp_to_depth
+
+InferenceFn = Callable[[np.ndarray], dict]
+
+
+def inference_fn(networks, model_cfg, center_range: float = 1.0):
+  """-> jitted ``f(variables, images)``.
+
+  Args (of ``f``): variables: the four groups (``models.init_variables`` layout); images: [B, H, W, 3] uint8 or
+  float in [0, 1] (H, W multiples of 32).
+  Returns (of ``f``): {"disp": scaled disparity [B, H, W, 1] (``disp_to_depth`` with the model's depth range),
+  "depth": 1 / disp [B, H, W, 1], "reflectance": R [B, H, W, 3], "light": L [B, H, W, 1]}, all float32.
+  """
+
+  @jax.jit
+  def apply(variables, images):
+    if images.dtype == jnp.uint8:
+      images = images.astype(jnp.float32) / 255.0
+    sigmoid = networks.depth.apply(variables["depth"], images, train=False)[0]
+    disp, depth = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)
+    reflectance = networks.reflectance.apply(variables["reflectance"], images, train=False)
+    raw = networks.illumination.apply(variables["illumination"], images, train=False)
+    theta, center = illumination.light_params(raw, center_range)
+    light = illumination.light_field(theta, center, images.shape[1], images.shape[2])
+    return {"disp": disp, "depth": depth, "reflectance": reflectance, "light": light}
+
+  return apply
+
+
+def check_variables(networks, variables, height: int, width: int, source: str = "checkpoint") -> None:
+  """Raises ValueError naming the first group/path whose shape differs from what ``networks`` expect."""
+  expected = jax.eval_shape(functools.partial(models.init_variables, networks, height=height, width=width),
+                            jax.random.key(0))
+  for group, tree in expected.items():
+    if group not in variables:
+      raise ValueError(f"{source}: variable group {group!r} missing (found {sorted(variables)}); expected the four "
+                       f"groups {sorted(expected)}")
+    want = {jax.tree_util.keystr(p): v.shape for p, v in jax.tree_util.tree_leaves_with_path(tree)}
+    have = {jax.tree_util.keystr(p): np.shape(v) for p, v in jax.tree_util.tree_leaves_with_path(variables[group])}
+    for path, shape in want.items():
+      if path not in have:
+        raise ValueError(f"{source}: {group}{path} missing; the checkpoint was written for another model config")
+      if tuple(have[path]) != tuple(shape):
+        raise ValueError(f"{source}: {group}{path} has shape {tuple(have[path])}, the config's model expects "
+                         f"{tuple(shape)}; the checkpoint was written for another model config")
+    extra = sorted(set(have) - set(want))
+    if extra:
+      raise ValueError(f"{source}: {group} has variables the config's model lacks ({extra[0]}, ...); the checkpoint "
+                       "was written for another model config")
+
+
+def make_predictor(cfg, variables, source: str = "variables") -> InferenceFn:
+  """Config + variables -> ``predict(images [B, H, W, 3]) -> dict of numpy arrays`` (see :func:`inference_fn`)."""
+  networks = models.build_networks(cfg.model)
+  check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
+  apply = inference_fn(networks, cfg.model, cfg.loss.center_range)
+  device_variables = jax.device_put(variables)
+
+  def predict(images):
+    return jax.device_get(apply(device_variables, images))
+
+  return predict
+
+
+def load_predictor(checkpoint: str):
+  """A training workdir or checkpoint directory -> (cfg, predict) via ``train.checkpoint.restore_for_inference``."""
+  from delightmono_jax.train.checkpoint import restore_for_inference  # training code only when a checkpoint is used
+  cfg, variables = restore_for_inference(checkpoint)
+  return cfg, make_predictor(cfg, variables, source=f"checkpoint {checkpoint!r}")

@@ -1,0 +1,187 @@
+"""`delightmono predict` / `evaluate` end to end on tiny inputs, with a model from ``models.init_variables``."""
+import argparse
+import dataclasses
+import json
+import os
+
+import cv2
+import jax
+import numpy as np
+import pytest
+
+from delightmono_jax import config, models
+from delightmono_jax.data import image_io
+from delightmono_jax.eval import export, inference, predict_cli
+
+HEIGHT, WIDTH = 64, 64
+
+
+@pytest.fixture(scope="module")
+def model():
+  cfg = config.Config()
+  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, height=HEIGHT, width=WIDTH))
+  variables = models.init_variables(models.build_networks(cfg.model), jax.random.key(0), HEIGHT, WIDTH)
+  return cfg, variables, inference.make_predictor(cfg, variables)
+
+
+def frames_folder(path, n=3, size=(48, 60), intrinsics=True):
+  path.mkdir()
+  rng = np.random.default_rng(0)
+  for i in range(n):
+    image_io.write_rgb(str(path / f"{i:06d}.png"), rng.integers(0, 256, size + (3,), dtype=np.uint8))
+  if intrinsics:
+    image_io.write_intrinsics_json(str(path / "intrinsics.json"), np.array([[0.82, 0, 0.5], [0, 1.02, 0.5], [0, 0, 1]]),
+                                   size[0], size[1])
+  return path
+
+
+def parse(argv):
+  parser = argparse.ArgumentParser()
+  predict_cli.add_arguments(parser)
+  return parser.parse_args(["--checkpoint", "injected", *argv])
+
+
+def test_predict_folder_writes_every_file_and_the_models_depth(tmp_path, model):
+  cfg, _, predictor = model
+  folder = frames_folder(tmp_path / "frames")
+  out = tmp_path / "out"
+  assert predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--ply", "--video-out",
+                                    "--batch-size", "3"]), cfg, predictor) == 0
+  names = ["000000", "000001", "000002"]
+  for sub, ext in (("depth", "npy"), ("depth_png", "png"), ("depth_color", "png"), ("reflectance", "png"),
+                   ("illumination", "png"), ("ply", "ply")):
+    assert sorted(os.listdir(out / sub)) == [f"{n}.{ext}" for n in names], sub
+  assert (out / "COMPLETE").is_file() and (out / "side_by_side.mp4").stat().st_size > 0
+  assert not [p for p in tmp_path.iterdir() if ".partial" in p.name]
+  frames = np.stack([image_io.resize(image_io.read_rgb(str(folder / f"{n}.png")), HEIGHT, WIDTH) for n in names])
+  expected = predictor(frames)
+  for i, name in enumerate(names):
+    depth = np.load(out / "depth" / f"{name}.npy")
+    assert depth.dtype == np.float32 and depth.shape == (HEIGHT, WIDTH)
+    np.testing.assert_allclose(depth, expected["depth"][i, ..., 0], rtol=1e-5)
+    png = cv2.imread(str(out / "depth_png" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(png, export.depth_png(depth))
+    points, colours = export.read_ply(out / "ply" / f"{name}.ply")
+    assert points.shape == (HEIGHT * WIDTH, 3)
+    np.testing.assert_allclose(points[:, 2], depth.ravel(), rtol=1e-5)
+    np.testing.assert_array_equal(colours, frames[i].reshape(-1, 3))
+  meta = json.loads((out / "predict.json").read_text())
+  assert meta["num_frames"] == 3 and meta["scale"]["mode"] == "none" and meta["depth_png_scale"] == 256.0
+  video = cv2.VideoCapture(str(out / "side_by_side.mp4"))
+  assert int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 2 * WIDTH and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+
+
+def test_predict_video_with_fixed_and_median_gt_scales(tmp_path, model):
+  cfg, _, predictor = model
+  video_path = tmp_path / "clip.mp4"
+  writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), 5.0, (WIDTH, HEIGHT))
+  rng = np.random.default_rng(1)
+  for _ in range(3):
+    writer.write(rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8))
+  writer.release()
+  fixed = tmp_path / "fixed"
+  predict_cli.predict(parse(["--input", str(video_path), "--out", str(fixed), "--scale", "fixed=2.5", "--batch-size", "3"]), cfg,
+                      predictor)
+  gt_dir = tmp_path / "gt"
+  gt_dir.mkdir()
+  for i in range(3):
+    np.save(gt_dir / f"{i:06d}.npy", np.full((32, 32), 40.0 + i, np.float32))
+  median = tmp_path / "median"
+  predict_cli.predict(parse(["--input", str(video_path), "--out", str(median), "--scale", "median-gt",
+                             "--gt-depth", str(gt_dir), "--batch-size", "3"]), cfg, predictor)
+  for i in range(3):
+    d_fixed = np.load(fixed / "depth" / f"{i:06d}.npy")
+    d_median = np.load(median / "depth" / f"{i:06d}.npy")
+    small = cv2.resize(1.0 / d_median, (32, 32))
+    assert np.median(1.0 / small) == pytest.approx(40.0 + i, rel=1e-4)
+    np.testing.assert_allclose(d_fixed / 2.5 * (d_median[0, 0] / (d_fixed[0, 0] / 2.5)), d_median, rtol=1e-4)
+  assert len(json.loads((median / "predict.json").read_text())["scale"]["ratios"]) == 3
+
+
+def test_mixed_sizes_fail_and_leave_nothing(tmp_path, model):
+  cfg, _, predictor = model
+  folder = frames_folder(tmp_path / "frames", n=4)
+  image_io.write_rgb(str(folder / "000003.png"), np.zeros((50, 60, 3), np.uint8))
+  out = tmp_path / "out"
+  with pytest.raises(ValueError, match="000003.png is 60x50 but 000000.png is 60x48"):
+    predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--batch-size", "2"]), cfg, predictor)
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["frames"]
+
+
+def test_bad_inputs_give_clear_errors(tmp_path, model):
+  cfg, _, predictor = model
+  bad_video = tmp_path / "broken.mp4"
+  bad_video.write_bytes(b"not a video at all")
+  with pytest.raises(ValueError, match="cannot be opened"):
+    predict_cli.predict(parse(["--input", str(bad_video), "--out", str(tmp_path / "o1")]), cfg, predictor)
+  folder = frames_folder(tmp_path / "noK", intrinsics=False)
+  with pytest.raises(FileNotFoundError, match="--ply needs camera intrinsics"):
+    predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o2"), "--ply"]), cfg, predictor)
+  for scale, message in (("fixed=-1", "fixed=F"), ("median-gt", "--gt-depth"), ("big", "expected none")):
+    with pytest.raises(ValueError, match=message):
+      predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o3"), "--scale", scale]), cfg,
+                          predictor)
+  (tmp_path / "full").mkdir()
+  (tmp_path / "full" / "x").write_text("x")
+  with pytest.raises(ValueError, match="not an empty folder"):
+    predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "full")]), cfg, predictor)
+  assert not [p for p in tmp_path.iterdir() if p.name.startswith("o")]
+
+
+def test_variables_of_another_config_are_refused(model):
+  cfg, variables, _ = model
+  other = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, depth_layers=34))
+  with pytest.raises(ValueError, match="another model config"):
+    inference.make_predictor(other, variables, source="checkpoint ckpt")
+  incomplete = {k: v for k, v in variables.items() if k != "illumination"}
+  with pytest.raises(ValueError, match="group 'illumination' missing"):
+    inference.make_predictor(cfg, incomplete)
+
+
+def synthetic_dataset(root, frames=3):
+  """A tiny dataset in the synthetic layout (common.md), written by hand."""
+  rng = np.random.default_rng(2)
+  seq = root / "seq_000"
+  for sub in ("rgb", "depth", "maps"):
+    (seq / sub).mkdir(parents=True)
+  image_io.write_intrinsics_json(str(seq / "intrinsics.json"), np.array([[0.8, 0, 0.5], [0, 1.0, 0.5], [0, 0, 1]]),
+                                 48, 60, model="pinhole")
+  for i in range(frames):
+    image_io.write_rgb(str(seq / "rgb" / f"{i:06d}.png"), rng.integers(0, 256, (48, 60, 3), dtype=np.uint8))
+    depth = rng.uniform(30, 150, (48, 60)).astype(np.float32)
+    depth[:4] = 0.0
+    np.save(seq / "depth" / f"{i:06d}.npy", depth)
+    np.savez(seq / "maps" / f"{i:06d}.npz", valid=depth > 0, albedo=rng.random((48, 60, 3)).astype(np.float16),
+             illumination=rng.random((48, 60)).astype(np.float16))
+  np.save(seq / "poses.npy", np.tile(np.eye(4), (frames, 1, 1)))
+  (root / "splits").mkdir()
+  (root / "splits" / "test_files.txt").write_text("".join(f"seq_000\t{i}\tl\n" for i in range(frames)))
+  return root
+
+
+def test_evaluate_matches_depth_eval_and_writes_reports(tmp_path, model, capsys):
+  from delightmono_jax.eval import depth_eval, evaluate_cli, protocols
+  cfg, _, predictor = model
+  root = synthetic_dataset(tmp_path / "synth")
+  parser = argparse.ArgumentParser()
+  evaluate_cli.add_arguments(parser)
+  args = parser.parse_args(["--checkpoint", "injected", "--data", str(root), "--dataset", "synthetic",
+                            "--batch-size", "3", "--out", str(tmp_path / "report")])
+  report = evaluate_cli.evaluate(args, cfg, predictor)
+  images = np.stack([image_io.resize(image_io.read_rgb(str(root / "seq_000" / "rgb" / f"{i:06d}.png")), HEIGHT,
+                                     WIDTH) for i in range(3)])
+  disps = predictor(images)["disp"]
+  gts = [np.load(root / "seq_000" / "depth" / f"{i:06d}.npy") for i in range(3)]
+  expected = depth_eval.evaluate_depth(gts, list(disps), protocols.get_protocol("synthetic"))
+  for name, value in expected.metrics.items():
+    assert report["depth"]["metrics"][name] == pytest.approx(value, rel=1e-5)
+  assert report["depth"]["protocol"]["name"] == "synthetic" and report["depth"]["num_frames"] == 3
+  assert len(report["illumination_strata"]["bins"]) == 4 and report["decomposition"]["num_frames"] == 3
+  printed = capsys.readouterr().out
+  assert "protocol synthetic" in printed and "abs_rel" in printed and "3 evaluated, 0 dropped" in printed
+  saved = json.loads((tmp_path / "report.json").read_text())
+  assert saved["depth"]["metrics"] == report["depth"]["metrics"]
+  lines = (tmp_path / "report.csv").read_text().splitlines()
+  assert lines[0] == "row,abs_rel,sq_rel,rmse,rmse_log,a1,a2,a3,num_frames,protocol"
+  assert [line.split(",")[0] for line in lines[1:]] == ["mean", "ci95_lo", "ci95_hi", "illumination_q1",
+                                                        "illumination_q2", "illumination_q3", "illumination_q4"]
