@@ -23,6 +23,8 @@ class ModelConfig:
   pose_scale: float = 0.01            # Monodepth2; AF-SfMLearner uses 0.001
   min_depth: float = 0.1              # disparity range of the sigmoid head (DESIGN.md section 2)
   max_depth: float = 100.0
+  reflectance_channels: int = 64      # RetinexNet's decomposition net width
+  reflectance_layers: int = 5
   dtype: str = "float32"              # compute dtype; "bfloat16" keeps f32 params and BatchNorm statistics
 
 
@@ -44,13 +46,11 @@ class LossConfig:
   ssim_weight: float = 0.85
   automask: bool = True
   beta: float = 0.2                   # attenuation exp(-beta * D / mean(D))
-  learn_beta: bool = False
   attenuation_sign: float = -1.0      # -1: farther is darker (physical); +1: the paper's Eq. (rec) as printed
   center_range: float = 1.0           # light centre = (sigmoid * range - (range - 1) / 2) in normalised units
   ratio_hi: float = 95.0
   ratio_lo: float = 20.0
   ratio_eps: float = 1e-3
-  rec_on_sources: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +90,8 @@ class TrainConfig:
   keep_checkpoints: int = 3
   validate: bool = True
   val_max_batches: int = 0            # 0: the whole val split
+  init_weights: str = ""              # an `import-weights` checkpoint to start from (ImageNet / Monodepth2)
+  evaluate_test: bool = True          # evaluate the test split when training ends
 
 
 @dataclasses.dataclass(frozen=True)

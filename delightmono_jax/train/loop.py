@@ -1,0 +1,211 @@
+"""The training loop: data, state, the jitted step, validation, checkpoints, logging, exact resume."""
+import dataclasses
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from delightmono_jax import config as config_lib
+from delightmono_jax import models
+from delightmono_jax.data import pipeline
+from delightmono_jax.train import data_setup, loss_terms, sharding
+from delightmono_jax.train import forward as forward_lib
+from delightmono_jax.train.checkpoint import Checkpoints
+from delightmono_jax.train.logger import Logger
+from delightmono_jax.train.optimizer import learning_rate_schedule, make_optimizer
+from delightmono_jax.train.state import create_train_state, merge_variables
+from delightmono_jax.train.step import make_train_step
+
+TRAIN_KEYS = ("images", "images_aug", "K")
+
+
+class NonFiniteLossError(RuntimeError):
+  """A step produced a non-finite loss or gradient; the last good state was saved."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+  state: object
+  cfg: config_lib.Config
+  workdir: pathlib.Path
+  history: list            # the logged metrics, one dict per logged step
+  validation: list         # one dict per validation
+  skipped_steps: int
+
+
+def initial_variables(networks, cfg, rng) -> dict:
+  """Random init, then the groups of ``train.init_weights`` (an import-weights checkpoint), shape-checked."""
+  variables = models.init_variables(networks, rng, cfg.data.height, cfg.data.width)
+  if not cfg.train.init_weights:
+    return variables
+  from delightmono_jax.weights import load_variables
+  loaded = load_variables(cfg.train.init_weights)
+  for group, tree in loaded.items():
+    if group not in variables:
+      raise ValueError(f"{cfg.train.init_weights}: unknown group {group!r}; expected some of {sorted(variables)}")
+    want = jax.tree.map(jnp.shape, variables[group])
+    have = jax.tree.map(np.shape, tree)
+    if jax.tree.structure(want) != jax.tree.structure(have) or want != have:
+      raise ValueError(f"{cfg.train.init_weights}: group {group!r} does not match the model "
+                       f"(model.{group}_layers or another architecture?)")
+    variables[group] = jax.tree.map(jnp.asarray, tree)
+  return variables
+
+
+def _first_nonfinite(metrics: dict) -> list[str]:
+  return [k.split("/", 1)[1] for k, v in metrics.items() if k.startswith("finite/") and not bool(v)]
+
+
+def make_eval_terms(networks, cfg):
+  """jitted ``f(variables, batch, rng) -> terms`` with the networks in inference mode (for validation)."""
+
+  @jax.jit
+  def fn(variables, batch, rng):
+    outputs, _ = forward_lib.forward(networks, cfg, variables, batch, train=False)
+    degraded = None
+    if cfg.loss.use_degradation:
+      degraded = networks.depth.apply(variables["depth"], loss_terms.degraded_input(outputs, batch, cfg), train=False)
+    return loss_terms.compute_terms(outputs, batch, cfg, rng, True, degraded)
+
+  return fn
+
+
+def validate(cfg, variables, dataset, eval_terms, predictor) -> dict:
+  """Mean loss terms over the val split and, where it has ground truth, the depth metrics of its protocol."""
+  from delightmono_jax.eval import depth_eval, protocols
+  totals, count = {}, 0
+  gts, disps = [], []
+  for i, batch in enumerate(pipeline.eval_batches(dataset, cfg.train.batch_size)):
+    if cfg.train.val_max_batches and i >= cfg.train.val_max_batches:
+      break
+    real = int(np.sum(batch["mask"]))
+    terms = jax.device_get(eval_terms(variables, {k: batch[k] for k in TRAIN_KEYS}, jax.random.PRNGKey(i)))
+    for name, value in terms.items():
+      totals[name] = totals.get(name, 0.0) + float(value) * real
+    count += real
+    if "depth_gt" in batch:
+      out = predictor(batch["images"][:, 0])
+      for j in range(real):
+        gts.append(np.asarray(batch["depth_gt"][j]))
+        disps.append(out["disp"][j, ..., 0])
+  result = {f"val/{k}": v / max(count, 1) for k, v in totals.items()}
+  result["val/loss"] = float(sum(getattr(cfg.loss, f"w_{k}") * v / max(count, 1) for k, v in totals.items()))
+  if gts:
+    depth = depth_eval.evaluate_depth(gts, disps, protocols.get_protocol(cfg.data.protocol))
+    result.update({f"val/{k}": v for k, v in depth.metrics.items()})
+  return result
+
+
+def _predictor(apply, state):
+  variables = merge_variables(state.params, state.batch_stats)
+  return lambda images: jax.device_get(apply(variables, images))
+
+
+def _visuals(predictor, batch) -> dict:
+  out = predictor(np.asarray(batch["images_aug"])[:1, 0])
+  disp = out["disp"][0]
+  return {"input": np.asarray(batch["images_aug"])[0, 0] / 255.0, "disparity": disp / max(float(disp.max()), 1e-6),
+          "reflectance": out["reflectance"][0], "illumination": out["light"][0]}
+
+
+def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume: bool = False,
+          networks: models.Networks | None = None) -> TrainResult:
+  """Trains ``cfg`` in ``workdir``. With ``resume`` continues exactly from the latest checkpoint there.
+
+  ``networks`` replaces ``models.build_networks(cfg.model)`` (research forks, fast tests).
+  """
+  from delightmono_jax.eval.inference import inference_fn
+  workdir = pathlib.Path(workdir)
+  checkpoints_dir = workdir / "checkpoints"
+  if not resume and checkpoints_dir.is_dir() and any(checkpoints_dir.iterdir()):
+    raise FileExistsError(f"{workdir} already holds checkpoints; pass --resume to continue, or a new --workdir")
+  workdir.mkdir(parents=True, exist_ok=True)
+  (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
+
+  path = data_setup.resolve_data_path(cfg, data_path)
+  train_ds = data_setup.make_dataset(cfg, path, "train", augment=cfg.data.augment)
+  val_ds = (data_setup.make_dataset(cfg, path, "val", augment=False)
+            if cfg.train.validate and data_setup.split_exists(path, "val") else None)
+
+  mesh = sharding.make_mesh()
+  sharding.check_batch_size(cfg.train.batch_size, mesh)
+  local_batch = cfg.train.batch_size // jax.process_count()
+  steps_per_epoch = pipeline.steps_per_epoch(train_ds, local_batch)
+  if steps_per_epoch == 0:
+    raise ValueError(f"the train split of {path} has {len(train_ds)} samples: fewer than one batch of "
+                     f"{local_batch} per process")
+  total_steps = cfg.train.max_steps or cfg.train.epochs * steps_per_epoch
+
+  networks = networks or models.build_networks(cfg.model)
+  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch)
+  init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
+  rep = sharding.replicated(mesh)
+  state = jax.jit(lambda: create_train_state(initial_variables(networks, cfg, init_rng), tx, state_rng),
+                  out_shardings=rep)()
+  checkpoints = Checkpoints(workdir, cfg.train.keep_checkpoints)
+  iterator = pipeline.train_iterator(train_ds, local_batch, cfg.train.seed, cfg.data.num_workers,
+                                     prefetch=cfg.data.prefetch)
+  epoch = 0
+  if resume and checkpoints.latest_step is not None:
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), state)
+    state, epoch, data_state = checkpoints.restore(abstract, cfg)
+    iterator.set_state(data_state)
+  start = int(jax.device_get(state.step))
+
+  step_fn = make_train_step(networks, cfg, tx, mesh)
+  eval_terms = make_eval_terms(networks, cfg)
+  apply = inference_fn(networks, cfg.model, cfg.loss.center_range)
+  schedule = learning_rate_schedule(cfg.optim, steps_per_epoch)
+  logger = Logger(workdir, total_steps, start)
+  logger.message(f"training {cfg.name}: {len(train_ds)} samples, {steps_per_epoch} steps/epoch, steps {start}->"
+                 f"{total_steps}, {mesh.devices.size} device(s), data {path}")
+  history, validations, skipped = [], [], 0
+  save_every = cfg.train.checkpoint_every or steps_per_epoch
+  try:
+    for step in range(start, total_steps):
+      batch = next(iterator)
+      state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in TRAIN_KEYS}, mesh))
+      done = step + 1
+      epoch = done // steps_per_epoch
+      finite = bool(jax.device_get(metrics["finite"]))
+      if not finite:
+        failed = _first_nonfinite(jax.device_get(metrics))
+        if not cfg.optim.skip_nonfinite:
+          checkpoints.save(state, cfg, epoch, iterator.get_state())
+          checkpoints.wait()
+          raise NonFiniteLossError(
+              f"step {done}: non-finite {', '.join(failed)}; the state before this step was saved to "
+              f"{checkpoints.directory} (set optim.skip_nonfinite=true to skip such steps instead)")
+        skipped += 1
+        logger.message(f"step {done}: skipped, non-finite {', '.join(failed)} ({skipped} skipped so far)")
+      if done % cfg.train.log_every == 0 or done == total_steps:
+        values = {k: float(v) for k, v in jax.device_get(metrics).items() if not k.startswith("finite")}
+        values["learning_rate"] = float(schedule(step))
+        values["skipped_steps"] = skipped
+        history.append({"step": done, **values})
+        logger.scalars(done, values)
+        logger.progress(done, values["loss"], epoch)
+      if cfg.train.image_every and done % cfg.train.image_every == 0:
+        logger.images(done, _visuals(_predictor(apply, state), batch))
+      end_of_epoch = done % steps_per_epoch == 0
+      if val_ds is not None and (end_of_epoch or done == total_steps):
+        variables = merge_variables(state.params, state.batch_stats)
+        result = validate(cfg, variables, val_ds, eval_terms, _predictor(apply, state))
+        validations.append({"step": done, **result})
+        logger.scalars(done, result)
+        best = result.get("val/abs_rel", result["val/loss"])
+        checkpoints.save(state, cfg, epoch, iterator.get_state(), best_metric=best,
+                         metric_name="val/abs_rel" if "val/abs_rel" in result else "val/loss")
+      elif done % save_every == 0 or done == total_steps:
+        checkpoints.save(state, cfg, epoch, iterator.get_state())
+  except KeyboardInterrupt:
+    checkpoints.save(state, cfg, epoch, iterator.get_state())
+    logger.message(f"interrupted: saved step {int(jax.device_get(state.step))}; continue with --resume")
+    raise
+  finally:
+    checkpoints.wait()
+    checkpoints.close()
+    logger.close()
+  return TrainResult(state, cfg, workdir, history, validations, skipped)

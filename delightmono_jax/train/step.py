@@ -1,0 +1,66 @@
+"""The joint train step: forward of the four networks, the loss terms by name, one backward, per-group updates.
+
+``stop_gradient`` routing (see ``loss_terms``) makes one ``jax.grad`` of the summed loss give each parameter group
+exactly the gradient of its own terms; ``tests/test_train_routing.py`` proves it against ``jax.grad`` of each group's
+loss alone. A step whose loss or gradient is not finite leaves params, statistics and optimiser state unchanged (the step counter
+still advances past the batch) and its metrics say which term or group failed.
+"""
+import functools
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from delightmono_jax.train import forward as forward_lib
+from delightmono_jax.train import loss_terms
+from delightmono_jax.train.sharding import data_sharded, replicated
+from delightmono_jax.train.state import TrainState, merge_variables
+
+
+def loss_and_aux(params, batch_stats, batch, rng, networks, cfg, routed: bool = True):
+  """-> (total routed loss, (terms, new batch_stats)). ``routed=False`` drops the crossing stop-gradients (tests)."""
+  variables = merge_variables(params, batch_stats)
+  outputs, new_stats = forward_lib.forward(networks, cfg, variables, batch, train=True)
+  disps_degraded = None
+  if cfg.loss.use_degradation:
+    # The degraded pass updates no statistics: the running stats describe the clean images only.
+    disps_degraded = networks.depth.apply(variables["depth"], loss_terms.degraded_input(outputs, batch, cfg),
+                                          train=True, mutable=["batch_stats"])[0]
+  terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed, disps_degraded)
+  total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS)
+  return total, (terms, {**batch_stats, **new_stats})
+
+
+def _finite(tree) -> jax.Array:
+  return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[TrainState, dict]:
+  rng = jax.random.fold_in(state.rng, state.step)
+  grad_fn = jax.value_and_grad(loss_and_aux, has_aux=True)
+  (total, (terms, new_stats)), grads = grad_fn(state.params, state.batch_stats, batch, rng, networks, cfg)
+  updates, new_opt_state = tx.update(grads, state.opt_state, state.params)
+  new_params = optax.apply_updates(state.params, updates)
+  grads_finite = {g: _finite(grads[g]) for g in grads}
+  terms_finite = {name: jnp.isfinite(value) for name, value in terms.items()}
+  ok = jnp.all(jnp.stack([*grads_finite.values(), *terms_finite.values()]))
+  keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)  # noqa: E731
+  new_state = state.replace(step=state.step + 1,
+                            params=keep(new_params, state.params),
+                            batch_stats=keep(new_stats, state.batch_stats),
+                            opt_state=keep(new_opt_state, state.opt_state))
+  metrics = {"loss": total, "finite": ok, **{f"loss/{k}": v for k, v in terms.items()},
+             **{f"finite/{k}": v for k, v in terms_finite.items()},
+             **{f"finite/grad_{k}": v for k, v in grads_finite.items()},
+             **{f"grad_norm/{g}": optax.tree.norm(grads[g]) for g in grads}}
+  return new_state, metrics
+
+
+def make_train_step(networks, cfg, tx, mesh=None):
+  """``jit``-compiled ``step(state, batch) -> (state, metrics)``; the state is donated. With ``mesh`` the batch is
+  sharded on its ``data`` axis and the state replicated."""
+  fn = functools.partial(train_step, networks=networks, cfg=cfg, tx=tx)
+  if mesh is None:
+    return jax.jit(fn, donate_argnums=0)
+  rep = replicated(mesh)
+  return jax.jit(fn, in_shardings=(rep, data_sharded(mesh)), out_shardings=(rep, rep), donate_argnums=0)

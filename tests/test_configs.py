@@ -1,0 +1,65 @@
+"""Every experiment is one config file; each ablation row switches exactly the term it names."""
+import pathlib
+
+import pytest
+
+from delightmono_jax import config as config_lib
+from delightmono_jax.train.loss_terms import enabled_terms
+
+CONFIGS = pathlib.Path(__file__).resolve().parent.parent / "configs"
+FULL = ("pe_image", "smoothness", "pe_reflectance", "degradation", "reconstruction", "ratio")
+
+
+@pytest.mark.parametrize("name, terms", [
+    ("delightmono_r18", FULL),
+    ("monodepth2_r18", ("pe_image", "smoothness")),
+    ("ablation_no_pe_reflectance", ("pe_image", "smoothness", "degradation", "reconstruction", "ratio")),
+    ("ablation_no_degradation", ("pe_image", "smoothness", "pe_reflectance", "reconstruction", "ratio")),
+    ("ablation_no_reconstruction", ("pe_image", "smoothness", "pe_reflectance", "degradation", "ratio")),
+    ("ablation_no_ratio", ("pe_image", "smoothness", "pe_reflectance", "degradation", "reconstruction")),
+    ("quickstart", FULL),
+    ("tiny", FULL),
+])
+def test_config_switches_exactly_its_terms(name, terms):
+  cfg = config_lib.load_config(str(CONFIGS / f"{name}.py"))
+  assert enabled_terms(cfg.loss) == terms
+  assert cfg.name == name
+
+
+def test_ablations_differ_from_the_full_model_only_in_their_switch():
+  full = config_lib.to_dict(config_lib.load_config(str(CONFIGS / "delightmono_r18.py")))
+  for path in CONFIGS.glob("ablation_*.py"):
+    cfg = config_lib.to_dict(config_lib.load_config(str(path)))
+    diff = {k for k in full["loss"] if full["loss"][k] != cfg["loss"][k]}
+    assert len(diff) == 1 and diff.pop().startswith("use_"), path.name
+    assert {k: v for k, v in cfg.items() if k not in ("loss", "name")} == \
+        {k: v for k, v in full.items() if k not in ("loss", "name")}
+
+
+def test_paper_defaults():
+  cfg = config_lib.load_config(str(CONFIGS / "delightmono_r18.py"))
+  assert (cfg.optim.learning_rate, cfg.optim.b1, cfg.optim.b2, cfg.optim.decay_factor) == (1e-4, 0.9, 0.99, 0.3)
+  assert (cfg.optim.decay_every_epochs, cfg.train.epochs, cfg.train.batch_size) == (10, 30, 12)
+  assert (cfg.data.height, cfg.data.width, cfg.data.frame_offsets) == (256, 320, (0, -1, 1))
+
+
+def test_overrides_are_typed_and_unknown_keys_are_named():
+  cfg = config_lib.load_config(str(CONFIGS / "tiny.py"), ["loss.beta=0.3", "train.max_steps=7", "model.dtype=bfloat16",
+                                                         "loss.use_ratio=false", "data.frame_offsets=[0,-2,2]"])
+  assert (cfg.loss.beta, cfg.train.max_steps, cfg.model.dtype, cfg.loss.use_ratio) == (0.3, 7, "bfloat16", False)
+  assert cfg.data.frame_offsets == (0, -2, 2)
+  with pytest.raises(ValueError, match="LossConfig has no field 'betta'"):
+    config_lib.load_config(str(CONFIGS / "tiny.py"), ["loss.betta=0.3"])
+  with pytest.raises(ValueError, match="expected int"):
+    config_lib.load_config(str(CONFIGS / "tiny.py"), ["train.max_steps=many"])
+  with pytest.raises(FileNotFoundError, match="nope.py"):
+    config_lib.load_config("configs/nope.py")
+
+
+def test_config_round_trips_through_its_dict_and_fingerprint_tracks_the_model():
+  cfg = config_lib.load_config(str(CONFIGS / "delightmono_r18.py"))
+  assert config_lib.from_dict(config_lib.to_dict(cfg)) == cfg
+  other = config_lib.apply_overrides(cfg, ["model.pose_scale=0.001"])
+  assert config_lib.model_fingerprint(other) != config_lib.model_fingerprint(cfg)
+  assert config_lib.model_fingerprint(config_lib.apply_overrides(cfg, ["loss.beta=0.5"])) == \
+      config_lib.model_fingerprint(cfg)

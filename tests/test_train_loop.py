@@ -1,0 +1,83 @@
+"""The training loop on a tiny dataset: exact resume, refusal of another model config, the non-finite guard."""
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from delightmono_jax import config as config_lib
+from delightmono_jax.models import init_variables
+from delightmono_jax.train import loop
+from delightmono_jax.train.checkpoint import CheckpointMismatchError, restore_for_inference
+from tests import data_trees
+from tests.tiny_networks import TinyReflectance, tiny_networks
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+  return str(data_trees.make_synthetic(str(tmp_path_factory.mktemp("synthetic")), sequences=2, frames=10, height=32,
+                                       width=32))
+
+
+def _cfg(max_steps, **train):
+  cfg = config_lib.Config(name="loop_test")
+  return dataclasses.replace(
+      cfg, data=dataclasses.replace(cfg.data, height=32, width=32, augment=True),
+      train=dataclasses.replace(cfg.train, batch_size=2, max_steps=max_steps, log_every=1, image_every=3,
+                                checkpoint_every=2, val_max_batches=1, **train))
+
+
+def _params(state):
+  return jax.tree.map(np.asarray, jax.device_get(state.params))
+
+
+def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, tmp_path):
+  networks = tiny_networks()
+  whole = loop.train(_cfg(6), tmp_path / "whole", dataset, networks=networks)
+  loop.train(_cfg(3), tmp_path / "split", dataset, networks=networks)
+  resumed = loop.train(_cfg(6), tmp_path / "split", dataset, resume=True, networks=networks)
+  assert int(resumed.state.step) == 6 and resumed.history[0]["step"] == 4
+  for a, b in zip(jax.tree.leaves(_params(whole.state)), jax.tree.leaves(_params(resumed.state)), strict=True):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  # the logged losses of steps 4..6 are the same too: the resumed run saw the same batches
+  np.testing.assert_allclose([h["loss"] for h in whole.history[3:]], [h["loss"] for h in resumed.history], rtol=1e-5)
+  # validation ran at the end of the epoch (4 steps) and of the run, with the loss terms by name
+  assert [v["step"] for v in whole.validation] == [4, 6] and "val/pe_image" in whole.validation[0]
+  assert (tmp_path / "whole" / "metrics.jsonl").read_text().count("\n") >= 6
+
+
+def test_a_fresh_run_refuses_a_workdir_with_checkpoints(dataset, tmp_path):
+  loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks())
+  with pytest.raises(FileExistsError, match="--resume"):
+    loop.train(_cfg(4), tmp_path / "w", dataset, networks=tiny_networks())
+
+
+def test_resume_refuses_a_checkpoint_of_another_model_config(dataset, tmp_path):
+  loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks())
+  other = dataclasses.replace(_cfg(4), model=dataclasses.replace(config_lib.ModelConfig(), pose_scale=0.001))
+  with pytest.raises(CheckpointMismatchError, match="different model config"):
+    loop.train(other, tmp_path / "w", dataset, resume=True, networks=tiny_networks())
+
+
+class _NaNReflectance(TinyReflectance):
+  def __call__(self, images, train=False):
+    return super().__call__(images, train) * np.nan
+
+
+def test_non_finite_loss_stops_naming_the_term_after_saving_the_last_good_state(dataset, tmp_path):
+  networks = tiny_networks()._replace(reflectance=_NaNReflectance())
+  cfg = _cfg(4)
+  with pytest.raises(loop.NonFiniteLossError, match=r"step 1: non-finite .*pe_reflectance.*reconstruction"):
+    loop.train(cfg, tmp_path / "w", dataset, networks=networks)
+  _, saved = restore_for_inference(tmp_path / "w")
+  initial = init_variables(networks, jax.random.split(jax.random.PRNGKey(cfg.train.seed))[0], 32, 32)
+  for a, b in zip(jax.tree.leaves(saved["depth"]), jax.tree.leaves(initial["depth"]), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_skip_mode_counts_the_skipped_steps(dataset, tmp_path):
+  networks = tiny_networks()._replace(reflectance=_NaNReflectance())
+  cfg = _cfg(3)
+  cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, skip_nonfinite=True))
+  result = loop.train(cfg, tmp_path / "w", dataset, networks=networks)
+  assert result.skipped_steps == 3 and result.history[-1]["skipped_steps"] == 3

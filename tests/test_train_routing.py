@@ -1,0 +1,113 @@
+"""Gradient routing: one backward of the routed sum gives each group exactly the gradient of its own loss.
+
+Gradients run eagerly: on tiny inputs op-by-op dispatch is far cheaper than compiling each variant with jit
+(the jitted step itself is exercised by test_train_step.py).
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from delightmono_jax.ops import geometry, losses, metrics
+from delightmono_jax.train import step as step_lib
+from delightmono_jax.train.forward import forward, to_float
+from delightmono_jax.train.state import merge_variables, split_variables
+from tests.train_fixtures import random_batch, tiny_setup
+
+# The paper's Eq. (overall), written here independently of the code's table.
+PAPER_GROUP_TERMS = {
+    "depth": ("pe_image", "pe_reflectance", "degradation", "smoothness"),
+    "pose": ("pe_image", "pe_reflectance"),
+    "reflectance": ("reconstruction",),
+    "illumination": ("reconstruction", "ratio"),
+}
+
+
+def _group_loss(terms, loss_cfg, group):
+  return sum(getattr(loss_cfg, f"w_{t}") * terms[t] for t in PAPER_GROUP_TERMS[group] if t in terms)
+
+
+def _assert_trees_close(a, b, atol=1e-6, rtol=1e-4):
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+    np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=atol, rtol=rtol)
+
+
+@pytest.fixture(scope="module")
+def full_model():
+  cfg, networks, variables = tiny_setup()
+  params, stats = split_variables(variables)
+  return cfg, networks, params, stats, random_batch(), jax.random.PRNGKey(3)
+
+
+def _routed_grads(cfg, networks, params, stats, batch, rng, routed=True):
+  return jax.grad(lambda p: step_lib.loss_and_aux(p, stats, batch, rng, networks, cfg, routed)[0])(params)
+
+
+def _own_grad(cfg, networks, params, stats, batch, rng, group):
+  def loss(group_params):
+    _, (terms, _) = step_lib.loss_and_aux({**params, group: group_params}, stats, batch, rng, networks, cfg,
+                                          routed=False)
+    return _group_loss(terms, cfg.loss, group)
+  return jax.grad(loss)(params[group])
+
+
+def test_each_group_gets_exactly_the_gradient_of_its_own_loss(full_model):
+  cfg, networks, params, stats, batch, rng = full_model
+  routed = _routed_grads(cfg, networks, params, stats, batch, rng)
+  for group in PAPER_GROUP_TERMS:
+    own = _own_grad(cfg, networks, params, stats, batch, rng, group)
+    assert any(float(jnp.abs(x).max()) > 0 for x in jax.tree.leaves(own)), group
+    _assert_trees_close(routed[group], own)
+
+
+def test_without_routing_the_sum_would_leak_gradients(full_model):
+  """The proof above can fail: the unrouted sum gives the reflectance net L_pe^R's gradient and the depth net
+  L_rec's."""
+  cfg, networks, params, stats, batch, rng = full_model
+  leaky = _routed_grads(cfg, networks, params, stats, batch, rng, routed=False)
+  for group in ("reflectance", "depth"):
+    own = _own_grad(cfg, networks, params, stats, batch, rng, group)
+    diff = max(float(jnp.abs(a - b).max()) for a, b in zip(jax.tree.leaves(leaky[group]), jax.tree.leaves(own)))
+    assert diff > 1e-6, group
+
+
+def test_reflectance_gradient_is_exactly_zero_without_reconstruction():
+  cfg, networks, variables = tiny_setup(use_reconstruction=False)
+  params, stats = split_variables(variables)
+  grads = _routed_grads(cfg, networks, params, stats, random_batch(), jax.random.PRNGKey(0))
+  for leaf in jax.tree.leaves(grads["reflectance"]):
+    assert float(jnp.abs(leaf).max()) == 0.0
+
+
+def _monodepth2_loss(params, stats, batch, rng, networks, cfg):
+  """Monodepth2's loss written directly from the ops: 4 scales upsampled, min reprojection + automask, smoothness."""
+  outputs, _ = forward(networks, cfg, merge_variables(params, stats), batch, train=True)
+  frames = to_float(batch["images"])
+  target = frames[:, 0]
+  total = 0.0
+  keys = jax.random.split(rng, 8)
+  for i, s in enumerate(cfg.model.scales):
+    disp = outputs["disps"][s]
+    up = jax.image.resize(disp, (disp.shape[0], 32, 32, 1), "linear")
+    _, depth = metrics.disp_to_depth(up, cfg.model.min_depth, cfg.model.max_depth)
+    warped = [geometry.inverse_warp(frames[:, j], depth, outputs["T"][j - 1], batch["K"])[0] for j in (1, 2)]
+    errors = jnp.concatenate([losses.photometric_error(w, target) for w in warped], -1)
+    identity = jnp.concatenate([losses.photometric_error(frames[:, j], target) for j in (1, 2)], -1)
+    reproj = jnp.mean(losses.min_reprojection(errors, identity, keys[2 * i]))
+    small = target.reshape(target.shape[0], 32 // 2**s, 2**s, 32 // 2**s, 2**s, 3).mean((2, 4))
+    norm = disp / (disp.mean((1, 2, 3), keepdims=True) + 1e-7)
+    total = total + reproj + 1e-3 * losses.smoothness_loss(norm, small) / 2**s
+  return total / len(cfg.model.scales)
+
+
+def test_with_all_delightmono_terms_off_depth_and_pose_get_monodepth2_gradients():
+  cfg, networks, variables = tiny_setup(use_pe_reflectance=False, use_degradation=False, use_reconstruction=False,
+                                        use_ratio=False)
+  params, stats = split_variables(variables)
+  batch, rng = random_batch(), jax.random.PRNGKey(1)
+  routed = _routed_grads(cfg, networks, params, stats, batch, rng)
+  reference = jax.grad(_monodepth2_loss)(params, stats, batch, rng, networks, cfg)
+  for group in ("depth", "pose"):
+    _assert_trees_close(routed[group], reference[group])
+  for group in ("reflectance", "illumination"):
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(routed[group]))

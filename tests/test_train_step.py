@@ -1,0 +1,84 @@
+"""The jitted train step: it learns, it guards against non-finite values, it keeps BatchNorm state."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from delightmono_jax.models import GROUPS
+from delightmono_jax.train.optimizer import make_optimizer
+from delightmono_jax.train.state import create_train_state
+from delightmono_jax.train.step import make_train_step
+from tests.tiny_networks import tiny_networks
+from tests.train_fixtures import random_batch, tiny_setup
+
+
+def _state(cfg, variables, lr=None):
+  optim = dataclasses.replace(cfg.optim, learning_rate=lr) if lr else cfg.optim
+  tx = make_optimizer(optim, GROUPS, steps_per_epoch=100)
+  return tx, create_train_state(variables, tx, jax.random.PRNGKey(0))
+
+
+def test_step_lowers_the_photometric_loss_and_updates_every_group():
+  cfg, networks, variables = tiny_setup()
+  tx, state = _state(cfg, variables, lr=3e-3)
+  initial = jax.tree.map(np.asarray, state.params)
+  initial_stats = jax.tree.map(np.asarray, state.batch_stats)
+  step = make_train_step(networks, cfg, tx)
+  batch = random_batch()
+  losses = []
+  for _ in range(25):
+    state, metrics = step(state, batch)
+    losses.append(float(metrics["loss/pe_image"]))
+    assert bool(metrics["finite"])
+  assert np.mean(losses[-3:]) < 0.9 * np.mean(losses[:3]), losses
+  assert int(state.step) == 25
+  for group in GROUPS:
+    moved = max(float(np.abs(np.asarray(a) - b).max())
+                for a, b in zip(jax.tree.leaves(state.params[group]), jax.tree.leaves(initial[group])))
+    assert moved > 0, group
+  for group in state.batch_stats:
+    moved = max(float(np.abs(np.asarray(a) - b).max())
+                for a, b in zip(jax.tree.leaves(state.batch_stats[group]), jax.tree.leaves(initial_stats[group])))
+    assert moved > 0, group
+
+
+def test_optimiser_state_is_per_group_adam_with_the_configured_betas():
+  cfg, _, variables = tiny_setup()
+  tx, state = _state(cfg, variables)
+  inner = state.opt_state.inner_states
+  assert set(inner) == set(GROUPS)
+  # the staircase: lr x 0.3 after decay_every_epochs * steps_per_epoch steps
+  from delightmono_jax.train.optimizer import learning_rate_schedule
+  schedule = learning_rate_schedule(cfg.optim, steps_per_epoch=100)
+  np.testing.assert_allclose([schedule(0), schedule(999), schedule(1000), schedule(2000)],
+                             [1e-4, 1e-4, 3e-5, 9e-6], rtol=1e-6)
+  grads = jax.tree.map(jnp.ones_like, state.params)
+  updates, _ = tx.update(grads, state.opt_state, state.params)
+  expected, _ = optax.adam(1e-4, b1=0.9, b2=0.99).update(grads["pose"], optax.adam(1e-4).init(state.params["pose"]))
+  for a, b in zip(jax.tree.leaves(updates["pose"]), jax.tree.leaves(expected)):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+
+
+def test_non_finite_step_leaves_the_state_unchanged_and_names_the_term():
+  cfg, networks, variables = tiny_setup()
+  tx, state = _state(cfg, variables)
+  before = jax.tree.map(np.asarray, state.params)
+  batch = dict(random_batch())
+  batch["K"] = batch["K"].copy()
+  batch["K"][0, 0, 0] = np.nan   # a broken intrinsics row poisons the warps
+  step = make_train_step(networks, cfg, tx)
+  state, metrics = step(state, batch)
+  assert not bool(metrics["finite"])
+  assert not bool(metrics["finite/pe_image"]) and bool(metrics["finite/ratio"])
+  for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(before)):
+    np.testing.assert_array_equal(np.asarray(a), b)
+  assert int(state.step) == 1
+
+
+def test_tiny_networks_follow_the_model_interface():
+  networks = tiny_networks()
+  cfg, _, variables = tiny_setup()
+  assert set(variables) == set(GROUPS) and "batch_stats" not in variables["reflectance"]
+  assert networks.depth.apply(variables["depth"], jnp.zeros((1, 32, 32, 3)), train=False)[3].shape == (1, 4, 4, 1)
