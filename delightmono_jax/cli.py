@@ -30,10 +30,22 @@ def _parser() -> argparse.ArgumentParser:
   return parser
 
 
+def _enable_compilation_cache() -> None:
+  """XLA's persistent compilation cache (under the project cache) unless the user chose one."""
+  import os
+  import jax
+  if not jax.config.jax_compilation_cache_dir:
+    from delightmono_jax.train.data_setup import cache_dir
+    jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR",
+                                                                  str(cache_dir() / "jax_compilation")))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
   if argv and argv[0] in COMMANDS:
     name = argv[0]
+    _enable_compilation_cache()
     module = importlib.import_module(COMMANDS[name][0])
     parser = argparse.ArgumentParser(prog=f"delightmono {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)

@@ -12,7 +12,8 @@ def cache_dir() -> pathlib.Path:
 
 
 def resolve_data_path(cfg, data_arg: str | None = None) -> str:
-  """``--data`` if given, else ``data.path``; with neither, the synthetic preset rendered into the cache."""
+  """``--data`` if given, else ``data.path``; with neither, the synthetic preset rendered into the cache once, at
+  the config's resolution (rendering at the training size is both faster and sharper than resizing)."""
   path = data_arg or cfg.data.path
   if path:
     return path
@@ -20,8 +21,9 @@ def resolve_data_path(cfg, data_arg: str | None = None) -> str:
     raise ValueError(f"data.dataset={cfg.data.dataset!r} needs --data (or data.path): only the synthetic dataset "
                      "can be made here")
   from delightmono_jax.data.synthetic import render_dataset
-  out = cache_dir() / "synthetic" / f"{cfg.data.synthetic_preset}-seed0"
-  return str(render_dataset(out, preset=cfg.data.synthetic_preset, seed=0, progress=True, reuse=True))
+  size = {"height": cfg.data.height, "width": cfg.data.width}
+  out = cache_dir() / "synthetic" / f"{cfg.data.synthetic_preset}-{size['height']}x{size['width']}-seed0"
+  return str(render_dataset(out, preset=cfg.data.synthetic_preset, seed=0, progress=True, reuse=True, **size))
 
 
 def split_exists(path: str, split: str) -> bool:
