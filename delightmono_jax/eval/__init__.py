@@ -1,6 +1,7 @@
 """Evaluation and inference: protocols, depth/pose/decomposition scores, exports, `evaluate` and `predict`.
 
 protocols (which pixels, which scale), depth_eval (metrics + CIs), stratified (by illumination), decomposition
-(reflectance / light field vs synthetic ground truth), pose_eval (snippet ATE, Sim(3) ATE/RPE, TUM), export
-(PLY, PNGs, reports), inference (the jitted model call), evaluate_cli / predict_cli (the commands).
+(reflectance / light field vs synthetic ground truth), pose_eval (snippet ATE, Sim(3) ATE/RPE, TUM), trajectories
+(the pose net over a split's consecutive pairs, chained per sequence), export (PLY, PNGs, reports), inference (the
+jitted model calls), evaluate_cli / predict_cli (the commands).
 """

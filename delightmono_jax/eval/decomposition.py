@@ -52,7 +52,8 @@ def decomposition_scores(reflectances, albedos, lights, illuminations, masks=Non
     masks: optional N bool [Ha, Wa] (e.g. the renderer's ``valid``); predictions are resized (bilinear) to the
       ground-truth size.
   Returns:
-    {"reflectance_si", "light_si", "light_pearson", "num_frames"}.
+    {"reflectance_si", "light_si", "light_pearson", "num_frames"}; a score NaN in every frame (the correlation
+    with a constant map) is NaN.
   """
   n = len(reflectances)
   if not n == len(albedos) == len(lights) == len(illuminations):
@@ -66,6 +67,7 @@ def decomposition_scores(reflectances, albedos, lights, illuminations, masks=Non
     scores["reflectance_si"].append(scale_invariant_error(_resized(reflectances[i], albedo.shape[:2]), albedo, mask))
     scores["light_si"].append(scale_invariant_error(light, illuminations[i], mask))
     scores["light_pearson"].append(pearson(light, illuminations[i], mask))
-  result = {name: float(np.nanmean(values)) for name, values in scores.items()}
+  result = {name: float(np.nanmean(values)) if not np.all(np.isnan(values)) else float("nan")
+            for name, values in scores.items()}
   result["num_frames"] = n
   return result

@@ -3,14 +3,16 @@
 Prints the protocol, the frame counts, the scale ratios and a table (the paper's column order, 95% CIs), then the
 errors by illumination quartile (ground-truth illumination on synthetic data, image brightness otherwise) and, on
 synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (everything) and PREFIX.csv
-(one row per line of the table).
+(one row per line of the table). With ground-truth poses (on by default where the split has them, ``--pose`` /
+``--no-pose``) it also scores the pose net on consecutive pairs (:mod:`.trajectories`): the legacy 5-frame
+snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM trajectories under PREFIX_trajectories/.
 """
 import argparse
 
 import numpy as np
 
 from delightmono_jax.data import build_dataset, pipeline
-from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified
+from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified, trajectories
 
 DEFAULT_PROTOCOL = {"scared": "scared_af", "hamlyn": "hamlyn_endodac", "synthetic": "synthetic"}
 
@@ -24,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="default: scared_af / hamlyn_endodac / synthetic by dataset")
   parser.add_argument("--scaling", choices=protocols.SCALINGS, help="override the protocol's scaling")
   parser.add_argument("--scale-scope", choices=protocols.SCALE_SCOPES, help="override the protocol's scale scope")
+  parser.add_argument("--pose", action=argparse.BooleanOptionalAction, default=None,
+                      help="score the pose net on consecutive pairs (default: when the split has ground-truth poses)")
   parser.add_argument("--batch-size", type=int, default=8)
   parser.add_argument("--out", help="FILE_PREFIX for FILE_PREFIX.json and FILE_PREFIX.csv")
 
@@ -58,8 +62,9 @@ def collect(dataset, predictor: inference.InferenceFn, batch_size: int) -> dict:
   return frames
 
 
-def evaluate(args, cfg, predictor: inference.InferenceFn) -> dict:
-  """The run behind ``run`` with the model given (tests inject one); returns the report it prints and saves."""
+def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: inference.PoseFn | None = None) -> dict:
+  """The run behind ``run`` with the model given (tests inject one); returns the report it prints and saves.
+  Without ``pose_predictor`` the pose is scored only if ``--pose`` asks for it (then it is an error)."""
   kind = args.dataset or cfg.data.dataset
   if kind not in DEFAULT_PROTOCOL:
     raise ValueError(f"--dataset {kind!r}: evaluation needs ground truth; expected one of {sorted(DEFAULT_PROTOCOL)}")
@@ -85,9 +90,40 @@ def evaluate(args, cfg, predictor: inference.InferenceFn) -> dict:
   if "decomposition" in report:
     print("decomposition: " + ", ".join(f"{k}={v:.4f}" for k, v in report["decomposition"].items()
                                         if k != "num_frames"))
+  runs = pose_runs(args, cfg, kind, dataset, pose_predictor)
+  if runs:
+    report["pose"] = trajectories.score_runs(runs)
+    print_pose(report["pose"])
   if args.out:
+    if runs:
+      report["pose"]["tum_files"] = trajectories.write_trajectories(f"{args.out}_trajectories", runs)
     write_reports(args.out, report, result)
   return report
+
+
+def pose_runs(args, cfg, kind: str, dataset, pose_predictor) -> list:
+  """The pose pass when ``--pose`` (or, by default, the split's ground-truth poses) asks for it; else []."""
+  has_poses = "pose_gt" in dataset.sample(0)
+  if args.pose is False or (args.pose is None and (not has_poses or pose_predictor is None)):
+    return []
+  if not has_poses:
+    raise ValueError(f"--pose: split {args.split!r} of {args.data} has no ground-truth poses (poses.npy per "
+                     "sequence); run without --pose")
+  if pose_predictor is None:
+    raise ValueError("--pose: no pose predictor was given")
+  pairs = trajectories.pair_dataset(kind, args.data, args.split, cfg.data.height, cfg.data.width)
+  return trajectories.collect_runs(pairs, pose_predictor, args.batch_size)
+
+
+def print_pose(pose: dict) -> None:
+  snippet = pose["snippet"]
+  print(f"pose ({pose['num_pairs']} pairs, {pose['units']}): {snippet['track_length']}-frame snippet ATE "
+        f"{snippet['ate_mean']:.4g} +- {snippet['ate_std']:.4g}, RE {snippet['re_mean']:.4g} rad "
+        f"({snippet['num_snippets']} snippets)")
+  if "trajectory_mean" in pose:
+    mean = pose["trajectory_mean"]
+    print(f"  Sim(3)-aligned over {len(pose['trajectories'])} trajectories: ATE rmse {mean['ate_rmse']:.4g}, "
+          f"RPE trans rmse {mean['rpe_trans_rmse']:.4g}, rot {mean['rpe_rot_deg']:.4g} deg")
 
 
 def write_reports(prefix: str, report: dict, result: depth_eval.DepthResult) -> None:
@@ -105,6 +141,6 @@ def write_reports(prefix: str, report: dict, result: depth_eval.DepthResult) -> 
 
 
 def run(args) -> int:
-  cfg, predictor = inference.load_predictor(args.checkpoint)
-  evaluate(args, cfg, predictor)
+  cfg, predictor, pose_predictor = inference.load_predictors(args.checkpoint)
+  evaluate(args, cfg, predictor, pose_predictor)
   return 0

@@ -11,10 +11,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from delightmono_jax import models
-from delightmono_jax.ops import illumination
+from delightmono_jax.ops import geometry, illumination
 from delightmono_jax.ops.metrics import disp_to_depth
 
 InferenceFn = Callable[[np.ndarray], dict]
+PoseFn = Callable[[np.ndarray], np.ndarray]
+
+
+def _to_float(images):
+  return images.astype(jnp.float32) / 255.0 if images.dtype == jnp.uint8 else images
 
 
 def inference_fn(networks, model_cfg, center_range: float = 1.0):
@@ -28,8 +33,7 @@ def inference_fn(networks, model_cfg, center_range: float = 1.0):
 
   @jax.jit
   def apply(variables, images):
-    if images.dtype == jnp.uint8:
-      images = images.astype(jnp.float32) / 255.0
+    images = _to_float(images)
     sigmoid = networks.depth.apply(variables["depth"], images, train=False)[0]
     disp, depth = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)
     reflectance = networks.reflectance.apply(variables["reflectance"], images, train=False)
@@ -37,6 +41,20 @@ def inference_fn(networks, model_cfg, center_range: float = 1.0):
     theta, center = illumination.light_params(raw, center_range)
     light = illumination.light_field(theta, center, images.shape[1], images.shape[2])
     return {"disp": disp, "depth": depth, "reflectance": reflectance, "light": light}
+
+  return apply
+
+
+def pose_fn(networks):
+  """-> jitted ``f(variables, pairs) -> rel [B, 4, 4]`` for pairs ``[I_k, I_{k+1}]`` ([B, H, W, 6] uint8 or float,
+  the earlier frame's channels first, as in training): ``rel`` maps camera k+1 points into camera k
+  (``pose_eval``'s relative convention). The pose net's transform of a pair maps the first camera into the
+  second (training uses it as is when the source is the later frame), so ``rel`` is its inverse."""
+
+  @jax.jit
+  def apply(variables, pairs):
+    axisangle, translation = networks.pose.apply(variables["pose"], _to_float(pairs), train=False)
+    return geometry.transformation_from_parameters(axisangle, translation, invert=True)
 
   return apply
 
@@ -76,8 +94,31 @@ def make_predictor(cfg, variables, source: str = "variables") -> InferenceFn:
   return predict
 
 
+def make_pose_predictor(cfg, variables, source: str = "variables", check: bool = True) -> PoseFn:
+  """Config + variables -> ``predict_pose(pairs [B, H, W, 6]) -> rel [B, 4, 4]`` numpy (see :func:`pose_fn`);
+  ``check=False`` when :func:`make_predictor` has already checked the same variables."""
+  networks = models.build_networks(cfg.model)
+  if check:
+    check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
+  apply = pose_fn(networks)
+  device_variables = jax.device_put(variables)
+  return lambda pairs: np.asarray(jax.device_get(apply(device_variables, pairs)))
+
+
+def _restore(checkpoint: str):
+  from delightmono_jax.train.checkpoint import restore_for_inference  # training code only when a checkpoint is used
+  return restore_for_inference(checkpoint)
+
+
 def load_predictor(checkpoint: str):
   """A training workdir or checkpoint directory -> (cfg, predict) via ``train.checkpoint.restore_for_inference``."""
-  from delightmono_jax.train.checkpoint import restore_for_inference  # training code only when a checkpoint is used
-  cfg, variables = restore_for_inference(checkpoint)
+  cfg, variables = _restore(checkpoint)
   return cfg, make_predictor(cfg, variables, source=f"checkpoint {checkpoint!r}")
+
+
+def load_predictors(checkpoint: str):
+  """Like :func:`load_predictor`, -> (cfg, predict, predict_pose)."""
+  cfg, variables = _restore(checkpoint)
+  source = f"checkpoint {checkpoint!r}"
+  return (cfg, make_predictor(cfg, variables, source=source),
+          make_pose_predictor(cfg, variables, source=source, check=False))

@@ -29,14 +29,14 @@ def _rotation_angle(rotation) -> float:
   return float(np.arctan2(s, np.trace(rotation) - 1.0))
 
 
-def snippet_ate(gt_relative, pred_relative, track_length: int = 5) -> dict:
-  """The legacy ATE: for every start i, chain ``track_length - 1`` relative poses into a snippet of
-  ``track_length`` positions, align the first positions, fit one scale by least squares, and take
-  ``sqrt(sum |s p - g|^2) / track_length`` (the SfMLearner formula). Also the mean rotation error of the
+def snippet_errors(gt_relative, pred_relative, track_length: int = 5) -> tuple[np.ndarray, np.ndarray]:
+  """The legacy per-snippet errors: for every start i, chain ``track_length - 1`` relative poses into a snippet
+  of ``track_length`` positions, align the first positions, fit one scale by least squares, and take
+  ``sqrt(sum |s p - g|^2) / track_length`` (the SfMLearner formula); also the mean rotation error of the
   snippet's poses (radians). Snippets start at ``0 .. N - 1`` and are shorter at the end, as in
   AF-SfMLearner's ``evaluate_pose.py``.
 
-  Returns {"ate_mean", "ate_std", "re_mean", "re_std", "num_snippets"}.
+  Returns (ate [N], rotation error [N]).
   """
   gt_relative, pred_relative = np.asarray(gt_relative), np.asarray(pred_relative)
   if gt_relative.shape != pred_relative.shape or gt_relative.shape[1:] != (4, 4):
@@ -52,8 +52,18 @@ def snippet_ate(gt_relative, pred_relative, track_length: int = 5) -> dict:
     scale = np.sum(gt_xyz * pred_xyz) / denominator if denominator > 0 else 0.0
     ates.append(np.sqrt(np.sum((scale * pred_xyz - gt_xyz) ** 2)) / len(gt_xyz))
     res.append(np.mean([_rotation_angle(p[:3, :3] @ np.linalg.inv(g[:3, :3])) for g, p in zip(gt, pred)]))
+  return np.array(ates), np.array(res)
+
+
+def summarize_snippets(ates, res) -> dict:
+  """Per-snippet errors -> {"ate_mean", "ate_std", "re_mean", "re_std", "num_snippets"}."""
   return {"ate_mean": float(np.mean(ates)), "ate_std": float(np.std(ates)), "re_mean": float(np.mean(res)),
           "re_std": float(np.std(res)), "num_snippets": len(ates)}
+
+
+def snippet_ate(gt_relative, pred_relative, track_length: int = 5) -> dict:
+  """The legacy 5-frame-snippet ATE (see :func:`snippet_errors`), summarised by :func:`summarize_snippets`."""
+  return summarize_snippets(*snippet_errors(gt_relative, pred_relative, track_length))
 
 
 def umeyama(source, target, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:

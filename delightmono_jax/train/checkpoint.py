@@ -101,15 +101,42 @@ def _step_dir(path: pathlib.Path) -> tuple[pathlib.Path, int]:
   return root, steps[-1]
 
 
+def _inference_abstract(state_metadata) -> dict:
+  """The ``params`` and ``batch_stats`` of a saved state as abstract arrays on the default device (so orbax
+  restores them there, not onto the saved mesh, and the optimizer state is never read)."""
+  device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+  return {key: jax.tree.map(lambda m: jax.ShapeDtypeStruct(m.shape, m.dtype, sharding=device), state_metadata[key])
+          for key in ("params", "batch_stats") if key in state_metadata}
+
+
+def _check_workdir_config(path: pathlib.Path, meta: dict, where) -> None:
+  """A workdir's config.json must describe the model of its checkpoints (a resume under another model config
+  rewrites config.json before it is refused, for instance)."""
+  config_file = path / "config.json"
+  if not config_file.is_file():
+    return
+  recorded = config_lib.from_dict(json.loads(config_file.read_text()))
+  if config_lib.model_fingerprint(recorded) != meta.get("model_fingerprint"):
+    raise CheckpointMismatchError(
+        f"{config_file} describes another model ({config_lib.to_dict(recorded)['model']}) than checkpoint {where} "
+        f"(written with {json.loads(meta['config'])['model']}). Pass the checkpoint directory {where} itself to use "
+        "the config it was written with.")
+
+
 def restore_for_inference(path):
   """-> (cfg, variables ``{group: {'params', 'batch_stats'?}}``) from a training workdir (its latest checkpoint) or
-  one checkpoint step directory."""
+  one checkpoint step directory; the arrays lie on the default device. ``cfg`` is the config the checkpoint was
+  written with; a workdir whose config.json has another model raises CheckpointMismatchError."""
   root, step = _step_dir(path)
-  checkpointer = ocp.v1.training.Checkpointer(root)
+  context = ocp.v1.Context()
+  context.pytree.loading.partial_load = True
+  checkpointer = ocp.v1.training.Checkpointer(root, context=context)
   try:
     meta = checkpointer.load_checkpointables(step, {"meta": None})["meta"]
     cfg = config_lib.from_dict(json.loads(meta["config"]))
-    state = checkpointer.load_checkpointables(step, {"state": None})["state"]
+    _check_workdir_config(pathlib.Path(path), meta, root / str(step))
+    abstract = _inference_abstract(checkpointer.checkpointables_metadata(step).metadata["state"])
+    state = checkpointer.load_checkpointables(step, {"state": abstract})["state"]
   finally:
     checkpointer.close()
   params, stats = state["params"], state.get("batch_stats", {})

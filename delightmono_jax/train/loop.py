@@ -122,7 +122,6 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   if not resume and checkpoints_dir.is_dir() and any(checkpoints_dir.iterdir()):
     raise FileExistsError(f"{workdir} already holds checkpoints; pass --resume to continue, or a new --workdir")
   workdir.mkdir(parents=True, exist_ok=True)
-  (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
 
   path = data_setup.resolve_data_path(cfg, data_path)
   train_ds = data_setup.make_dataset(cfg, path, "train", augment=cfg.data.augment)
@@ -153,6 +152,8 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
     state, epoch, data_state = checkpoints.restore(abstract, cfg)
     iterator.set_state(data_state)
   start = int(jax.device_get(state.step))
+  # written only once a resume has passed the model-fingerprint check, so it always describes the checkpoints
+  (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
 
   step_fn = make_train_step(networks, cfg, tx, mesh)
   eval_terms = make_eval_terms(networks, cfg)
