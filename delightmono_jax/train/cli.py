@@ -18,6 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+  from delightmono_jax.train.distributed import initialize_from_env
+  initialize_from_env()  # multi-host: DELIGHTMONO_COORDINATOR / _NUM_PROCESSES / _PROCESS_ID (README)
   from delightmono_jax.train import loop
   from delightmono_jax.train.checkpoint import CheckpointMismatchError
   cfg = config_lib.load_config(args.config, args.overrides)
