@@ -31,8 +31,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _enable_compilation_cache() -> None:
-  """XLA's persistent compilation cache (under the project cache) unless the user chose one."""
+  """XLA's persistent compilation cache (under the project cache) unless the user chose one.
+
+  jaxlib 0.10 logs an ERROR line per cache hit on CPU about tuning flags (``+prefer-no-gather``) it wrongly takes
+  for missing machine features; C++ logging below FATAL is silenced unless the user set TF_CPP_MIN_LOG_LEVEL.
+  Errors that matter still reach Python as exceptions.
+  """
   import os
+  os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
   import jax
   if not jax.config.jax_compilation_cache_dir:
     from delightmono_jax.train.data_setup import cache_dir

@@ -62,10 +62,15 @@ def forward(networks, cfg, variables: dict, batch: dict, train: bool) -> tuple[d
   outputs = {"disps": disps, "T": jnp.stack(transforms)}
   need_light, reflect = needs(cfg.loss)
   if reflect:
-    count = num_frames if reflect < 0 else 1
-    frames = jnp.moveaxis(frames_aug[:, :count], 1, 0).reshape(count * b, height, width, 3)
-    reflectance, _ = _apply(networks.reflectance, variables["reflectance"], frames, train)
-    outputs["reflectance"] = reflectance.reshape(count, b, height, width, 3)
+    reflectance, _ = _apply(networks.reflectance, variables["reflectance"], frames_aug[:, 0], train)
+    reflectances = [reflectance]
+    if reflect < 0:
+      # The sources' reflectances are read only by L_pe^R, which never updates the reflectance net: computing them
+      # without a backward pass is exact and saves the costliest part of the step (a full-resolution conv net).
+      sources = jnp.moveaxis(frames_aug[:, 1:], 1, 0).reshape((num_frames - 1) * b, height, width, 3)
+      source_reflectance, _ = _apply(networks.reflectance, variables["reflectance"], sources, train)
+      reflectances += list(jax.lax.stop_gradient(source_reflectance).reshape(num_frames - 1, b, height, width, 3))
+    outputs["reflectance"] = jnp.stack(reflectances)
   if need_light:
     raw, stats["illumination"] = _apply(networks.illumination, variables["illumination"], frames_aug[:, 0], train)
     theta, center = illumination.light_params(raw, cfg.loss.center_range)
