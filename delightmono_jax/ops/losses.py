@@ -9,10 +9,13 @@ SSIM_C2 = 0.03**2
 
 
 def _box3(x: jax.Array) -> jax.Array:
-  """3x3 mean with reflection padding 1 on ``[B, H, W, C]`` (separable, same size out)."""
+  """3x3 mean with reflection padding 1 on ``[B, H, W, C]`` (same size out).
+
+  Two separable ``reduce_window`` sums: their gradient is half the cost of shifted-slice sums on CPU.
+  """
   x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
-  x = x[:, :-2] + x[:, 1:-1] + x[:, 2:]
-  x = x[:, :, :-2] + x[:, :, 1:-1] + x[:, :, 2:]
+  x = jax.lax.reduce_window(x, jnp.zeros((), x.dtype), jax.lax.add, (1, 3, 1, 1), (1, 1, 1, 1), "VALID")
+  x = jax.lax.reduce_window(x, jnp.zeros((), x.dtype), jax.lax.add, (1, 1, 3, 1), (1, 1, 1, 1), "VALID")
   return x / 9.0
 
 
