@@ -14,8 +14,8 @@ def _box3(x: jax.Array) -> jax.Array:
   Two separable ``reduce_window`` sums: their gradient is half the cost of shifted-slice sums on CPU.
   """
   x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
-  x = jax.lax.reduce_window(x, jnp.zeros((), x.dtype), jax.lax.add, (1, 3, 1, 1), (1, 1, 1, 1), "VALID")
-  x = jax.lax.reduce_window(x, jnp.zeros((), x.dtype), jax.lax.add, (1, 1, 3, 1), (1, 1, 1, 1), "VALID")
+  x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 3, 1, 1), (1, 1, 1, 1), "VALID")
+  x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 1, 3, 1), (1, 1, 1, 1), "VALID")
   return x / 9.0
 
 
