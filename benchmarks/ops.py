@@ -27,22 +27,24 @@ def main():
   T = geometry.transformation_from_parameters(jax.random.normal(keys[3], (2, b, 3)) * 0.01,
                                               jnp.full((2, b, 3), 0.02))
 
-  warp = jax.jit(lambda s, d: geometry.inverse_warp(s, d, T[0], K)[0])
-  warp_grad = jax.jit(jax.grad(lambda d: jnp.mean(geometry.inverse_warp(sources[0], d, T[0], K)[0])))
+  # Every array is an argument: closed-over arrays would be constant-folded by XLA at compile time.
+  warp = jax.jit(lambda s, d, t, k: geometry.inverse_warp(s, d, t, k)[0])
+  warp_grad = jax.jit(jax.grad(lambda d, s, t, k: jnp.mean(geometry.inverse_warp(s, d, t, k)[0])))
 
-  def photometric(d):
-    warped = [geometry.inverse_warp(sources[i], d, T[i], K)[0] for i in range(2)]
-    errors = jnp.concatenate([losses.photometric_error(x, target) for x in warped], axis=-1)
-    identity = jnp.concatenate([losses.photometric_error(sources[i], target) for i in range(2)], axis=-1)
+  def photometric(d, tgt, srcs, t, k):
+    warped = [geometry.inverse_warp(srcs[i], d, t[i], k)[0] for i in range(2)]
+    errors = jnp.concatenate([losses.photometric_error(x, tgt) for x in warped], axis=-1)
+    identity = jnp.concatenate([losses.photometric_error(srcs[i], tgt) for i in range(2)], axis=-1)
     return jnp.mean(losses.min_reprojection(errors, identity, jax.random.PRNGKey(1)))
 
   loss = jax.jit(photometric)
   loss_grad = jax.jit(jax.grad(photometric))
   print(f"device: {jax.devices()[0].device_kind}, batch [{b}, {h}, {w}, 3]")
-  for name, fn, fn_args in [("inverse_warp", warp, (sources[0], depth)),
-                            ("inverse_warp gradient (wrt depth)", warp_grad, (depth,)),
-                            ("photometric loss, 2 sources + automask", loss, (depth,)),
-                            ("photometric loss gradient", loss_grad, (depth,))]:
+  full = (depth, target, sources, T, K)
+  for name, fn, fn_args in [("inverse_warp", warp, (sources[0], depth, T[0], K)),
+                            ("inverse_warp gradient (wrt depth)", warp_grad, (depth, sources[0], T[0], K)),
+                            ("photometric loss, 2 sources + automask", loss, full),
+                            ("photometric loss gradient", loss_grad, full)]:
     seconds = time_fn(fn, *fn_args, repeats=args.repeats)
     print(f"{name:42s} {seconds * 1e3:9.1f} ms")
 
