@@ -80,7 +80,6 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   scales = tuple(model_cfg.scales)
   rngs = jax.random.split(rng, 2 * len(scales))
   terms = {}
-  full_depths = []
   if "reflectance" in outputs and loss_cfg.use_pe_reflectance:
     refl = stop(outputs["reflectance"])
     refl_target, refl_sources = refl[0], refl[1:]
@@ -88,7 +87,8 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   for i, s in enumerate(scales):
     disp = outputs["disps"][s]
     _, depth = metrics.disp_to_depth(_upsample(disp, height, width), model_cfg.min_depth, model_cfg.max_depth)
-    full_depths.append(depth)
+    if i == 0:
+      depth0 = depth  # the full-resolution depth of the finest scale: the IRD model's D
     if loss_cfg.use_pe_image:
       pe_image.append(_min_reprojection_loss(sources, target, depth, transforms, K, loss_cfg.automask,
                                              loss_cfg.ssim_weight, rngs[2 * i]))
@@ -101,7 +101,6 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   for name, values in (("pe_image", pe_image), ("pe_reflectance", pe_refl), ("smoothness", smooth)):
     if values:
       terms[name] = sum(values) / len(values)
-  depth0 = full_depths[0]
   sign, beta = loss_cfg.attenuation_sign, loss_cfg.beta
   if loss_cfg.use_reconstruction:
     recon = illumination.ird_compose(outputs["reflectance"][0], outputs["light"], stop(depth0), beta, sign)
