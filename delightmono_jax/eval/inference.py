@@ -7,19 +7,15 @@ import functools
 from typing import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from delightmono_jax import models
 from delightmono_jax.ops import geometry, illumination
 from delightmono_jax.ops.metrics import disp_to_depth
+from delightmono_jax.train.forward import to_float
 
 InferenceFn = Callable[[np.ndarray], dict]
 PoseFn = Callable[[np.ndarray], np.ndarray]
-
-
-def _to_float(images):
-  return images.astype(jnp.float32) / 255.0 if images.dtype == jnp.uint8 else images
 
 
 def inference_fn(networks, model_cfg, center_range: float = 1.0):
@@ -33,7 +29,7 @@ def inference_fn(networks, model_cfg, center_range: float = 1.0):
 
   @jax.jit
   def apply(variables, images):
-    images = _to_float(images)
+    images = to_float(images)
     sigmoid = networks.depth.apply(variables["depth"], images, train=False)[0]
     disp, depth = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)
     reflectance = networks.reflectance.apply(variables["reflectance"], images, train=False)
@@ -53,7 +49,7 @@ def pose_fn(networks):
 
   @jax.jit
   def apply(variables, pairs):
-    axisangle, translation = networks.pose.apply(variables["pose"], _to_float(pairs), train=False)
+    axisangle, translation = networks.pose.apply(variables["pose"], to_float(pairs), train=False)
     return geometry.transformation_from_parameters(axisangle, translation, invert=True)
 
   return apply
