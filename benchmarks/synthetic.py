@@ -3,7 +3,8 @@
   python benchmarks/synthetic.py [--frames 30] [--skip-dataset]
 
 Prints frames/s of render_frame (ray cast, albedo, light, sensor with noise, uint8; excluding PNG writing) at
-256x320 and 128x160, wall and process-CPU time (the CPU may be shared), then renders the default preset
+256x320 and 128x160 for the default preset (laparoscopy) and at 256x320 for the colon preset, wall and
+process-CPU time (the CPU may be shared), then renders the default preset
 (laparoscopy) into a temporary directory: wall time, size on disk, image brightness quartiles.
 """
 import argparse
@@ -18,8 +19,8 @@ from delightmono_jax.data import synthetic
 from delightmono_jax.data.synthetic import sequence
 
 
-def frames_per_second(height: int, width: int, frames: int) -> tuple:
-  config = synthetic.get_preset("laparoscopy", height=height, width=width, frames=frames)
+def frames_per_second(preset: str, height: int, width: int, frames: int) -> tuple:
+  config = synthetic.get_preset(preset, height=height, width=width, frames=frames)
   scene, poses = synthetic.sample_sequence(config, 0, 0)
   synthetic.render_frame(scene, poses[0], height, width, sequence.noise_rng(config, 0, 0, 0))   # compile
   wall, cpu = time.perf_counter(), time.process_time()
@@ -33,15 +34,15 @@ def main() -> None:
   parser.add_argument("--frames", type=int, default=30)
   parser.add_argument("--skip-dataset", action="store_true")
   args = parser.parse_args()
-  for height, width in ((256, 320), (128, 160)):
-    wall, cpu = frames_per_second(height, width, args.frames)
-    print(f"render {height}x{width}: {wall:.1f} frames/s wall, {cpu:.1f} frames/s per CPU-second")
+  for preset, height, width in (("laparoscopy", 256, 320), ("laparoscopy", 128, 160), ("colon", 256, 320)):
+    wall, cpu = frames_per_second(preset, height, width, args.frames)
+    print(f"render {preset} {height}x{width}: {wall:.1f} frames/s wall, {cpu:.1f} frames/s per CPU-second")
   if args.skip_dataset:
     return
   with tempfile.TemporaryDirectory() as tmp:
     out = pathlib.Path(tmp) / "laparoscopy"
     start = time.perf_counter()
-    synthetic.render_dataset(out, "laparoscopy", progress=True)
+    synthetic.render_dataset(out, "laparoscopy", progress=False)
     seconds = time.perf_counter() - start
     manifest = json.loads((out / "manifest.json").read_text())
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())

@@ -239,6 +239,48 @@ def test_normals_agree_with_depth_gradients(preset):
   assert (np.sum(rays * out["normals"], -1)[out["valid"]] < 0).mean() > 0.99
 
 
+def cavity_h_np(surface, points):
+  """Independent float64 h of a height field: base + tilt . xy + sum a sin(w . xy + phi) - z."""
+  bank = surface.relief
+  xy = points[..., :2].astype(np.float64)
+  relief = np.sum(bank.amplitudes * np.sin(xy @ bank.frequencies.T.astype(np.float64) + bank.phases), -1)
+  return float(surface.base) + xy @ surface.tilt.astype(np.float64) + relief - points[..., 2]
+
+
+def test_ray_caster_finds_the_first_crossing_of_the_cavity():
+  config = synthetic.get_preset("laparoscopy", height=48, width=60)
+  scene, poses = synthetic.sample_sequence(config, 0, 2)
+  samples, refinements = render.MARCH[geometry.HeightField]
+  k_px = camera.pixel_intrinsics(scene.intrinsics, 48, 60)
+  v, u = np.mgrid[0:48, 0:60].astype(np.float64)
+  rays = np.stack([(u - k_px[0, 2]) / k_px[0, 0], (v - k_px[1, 2]) / k_px[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+  pose = poses[7].astype(np.float64)
+  directions, origin = rays @ pose[:3, :3].T, pose[:3, 3]
+  index = np.asarray(geometry.first_crossing(scene.surface, np.broadcast_to(origin, directions.shape).astype(np.float32),
+                                             directions.astype(np.float32), samples))
+  depth, hit = (np.asarray(a) for a in geometry.refine_crossing(
+      scene.surface, np.broadcast_to(origin, directions.shape).astype(np.float32), directions.astype(np.float32),
+      index, samples, refinements))
+  # The march's depths from the exact bracket, h there in float64: the first sample inside the tissue.
+  surface = scene.surface
+  slope = directions[:, 2] - directions[:, :2] @ surface.tilt
+  level = float(surface.base) + origin[:2] @ surface.tilt - origin[2]
+  bound = float(surface.relief_bound) + 1.0
+  t0, t1 = np.maximum((level - bound) / slope, 3.0), np.minimum((level + bound) / slope, 300.0)
+  ts = t0 + np.linspace(0, 1, samples)[:, None] * (t1 - t0)
+  h = cavity_h_np(surface, origin + ts[..., None] * directions)
+  inside = h <= 0
+  expected = np.where(inside.any(0), np.argmax(inside, 0), samples)
+  clear = np.min(np.abs(h), 0) > 1e-3   # rays with no march sample within float32 rounding of the surface
+  assert clear.mean() > 0.99 and hit.mean() > 0.95
+  np.testing.assert_array_equal(index[clear], expected[clear])
+  # The refined hit is a root of the float64 h, inside the bracket the index names.
+  points = origin + depth[:, None] * directions
+  assert np.percentile(np.abs(cavity_h_np(surface, points[hit])), 99) < 1e-3
+  rows = np.arange(len(index))[hit]
+  assert np.all(depth[hit] >= ts[index[hit] - 1, rows] - 1e-3) and np.all(depth[hit] <= ts[index[hit], rows] + 1e-3)
+
+
 def test_same_seed_same_bytes_different_seed_differs(tmp_path):
   small = dict(sequences=1, frames=3)
   a = synthetic.render_dataset(tmp_path / "a", "tiny", seed=5, **small)

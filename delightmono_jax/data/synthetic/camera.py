@@ -8,7 +8,8 @@ K``. The default f = 0.6 gives 79.6 deg horizontal, 67.4 deg vertical and 93.7 d
 Response, from the linear radiance ``albedo * illumination`` [H, W, 3] to the image in [0, 1]:
 
   s   = gain * vignetting * radiance,     vignetting = cos(angle to the optical axis)**vignetting_power
-  s  += sqrt(shot_noise * max(s, 0)) * n1 + read_noise * n2           (n1, n2 standard normal per channel)
+  s  += sqrt(shot_noise * max(s, 0) + read_noise**2) * n           (n standard normal per channel: the sum of
+                                                                     the shot and read noise, both Gaussian)
   out = clip(s, 0, 1)**(1 / gamma),  then 0 outside the corner mask (radius in half-diagonals; >= 1: none)
 
 and the saved PNG is ``round(255 * out)``.
@@ -63,13 +64,12 @@ def corner_mask(k_px, height: int, width: int, radius):
 def response(sensor: Sensor, radiance, k_px, normals=None):
   """Linear radiance [H, W, 3] -> image [H, W, 3] in [0, 1] (before 8-bit quantisation).
 
-  ``normals``: standard normal draws [2, H, W, 3] (shot, read), or None for a noise-free image.
+  ``normals``: standard normal draws [H, W, 3], or None for a noise-free image.
   """
   height, width = radiance.shape[:2]
   signal = sensor.gain * vignetting(k_px, height, width, sensor.vignetting_power)[..., None] * radiance
   if normals is not None:
-    signal = (signal + jnp.sqrt(sensor.shot_noise * jnp.maximum(signal, 0.0)) * normals[0]
-              + sensor.read_noise * normals[1])
+    signal = signal + jnp.sqrt(sensor.shot_noise * jnp.maximum(signal, 0.0) + sensor.read_noise ** 2) * normals
   image = jnp.clip(signal, 0.0, 1.0) ** (1.0 / sensor.gamma)
   return jnp.where(corner_mask(k_px, height, width, sensor.mask_radius)[..., None], image, 0.0)
 

@@ -9,9 +9,10 @@ zero on the tissue. The outward unit normal (pointing into the free space, so to
 - ``Tube``: the lumen around a wobbling centreline ``(cx(z), cy(z))``, radius ``radius * (1 + relief) - folds``
   with haustral folds (periodic ridges along z, three lobes around the circumference).
 
-``cast_rays`` samples ``h`` at fixed depths along every ray at once (HeightField: evenly inside the exact bracket
-given by the relief bound; Tube: geometrically spaced), takes the first sign change and refines it by false
-position (Illinois), so a plane is intersected exactly.
+``first_crossing`` samples ``h`` at fixed depths along every ray at once (HeightField: evenly inside the exact
+bracket given by the relief bound, the relief's sines stepped by a recurrence; Tube: geometrically spaced) and
+finds the first sign change; ``refine_crossing`` refines it by false position (Illinois), so a plane is
+intersected exactly. Ray casting is these two, each compiled on its own (render.py).
 """
 from typing import NamedTuple
 
@@ -72,18 +73,17 @@ def implicit(surface, points):
   raise ValueError(f"surface: expected HeightField or Tube, got {type(surface).__name__}")
 
 
-def normals(surface, points):
-  """Unit normals [..., 3] at surface points [..., 3], pointing into the free space."""
+def gradient(surface, points):
+  """grad h at points [..., 3] as a list of three [...] components (unnormalised; the normal is grad / |grad|)."""
   if isinstance(surface, HeightField):
-    slope = surface.tilt + noise.fourier_noise_grad(surface.relief, points[..., :2])
-    grad = jnp.concatenate([slope, -jnp.ones_like(slope[..., :1])], axis=-1)
-  else:
-    grad = jax.grad(lambda p: jnp.sum(implicit(surface, p)))(points)
-  return grad / jnp.linalg.norm(grad, axis=-1, keepdims=True)
+    slope = noise.fourier_noise_grad(surface.relief, points[..., :2])
+    return [surface.tilt[0] + slope[..., 0], surface.tilt[1] + slope[..., 1], -jnp.ones_like(slope[..., 0])]
+  grad = jax.grad(lambda p: jnp.sum(implicit(surface, p)))(points)
+  return [grad[..., 0], grad[..., 1], grad[..., 2]]
 
 
 def _march_range(surface, origins, directions, near, far):
-  """Per-ray range [t0, t1] ([P] each) holding the first hit, whether the ray can hit, and the spacing."""
+  """Per-ray range [t0, t1] ([P] each) holding the first hit, and whether the ray can hit."""
   if isinstance(surface, HeightField):
     # The tissue lies between the planes base +- (bound + 1 mm): the bracket is exact.
     slope = directions[:, 2] - directions[:, :2] @ surface.tilt
@@ -92,64 +92,129 @@ def _march_range(surface, origins, directions, near, far):
     slope = jnp.where(usable, slope, 1.0)
     t0 = jnp.maximum((level - surface.relief_bound - 1.0) / slope, near)
     t1 = jnp.minimum((level + surface.relief_bound + 1.0) / slope, far)
-    return t0, t1, usable & (t1 > t0), "linear"
+    return t0, t1, usable & (t1 > t0)
   ones = jnp.ones(origins.shape[0])
-  return near * ones, far * ones, ones > 0, "geometric"
+  return near * ones, far * ones, ones > 0
 
 
-def cast_rays(surface, origins, directions, samples: int = 10, refinements: int = 3, near: float = 3.0,
-              far: float = 300.0):
-  """First intersection of rays ``origins + t * directions`` ([P, 3] each, world) with the surface.
+class _CavityRays(NamedTuple):
+  """The cavity's h along each ray: ``h(t) = c0 + c1 t + sum_k a_k sin(alpha_k + beta_k t)`` ([P] each)."""
+  c0: jax.Array
+  c1: jax.Array
+  alpha: list
+  beta: list
+  amplitudes: np.ndarray
+
+  @classmethod
+  def along(cls, surface: HeightField, origins, directions):
+    bank = surface.relief
+    c0 = surface.base + origins[:, 0] * surface.tilt[0] + origins[:, 1] * surface.tilt[1] - origins[:, 2]
+    c1 = directions[:, 0] * surface.tilt[0] + directions[:, 1] * surface.tilt[1] - directions[:, 2]
+    alpha = [bank.phases[k] + origins[:, 0] * w[0] + origins[:, 1] * w[1] for k, w in enumerate(bank.frequencies)]
+    beta = [directions[:, 0] * w[0] + directions[:, 1] * w[1] for w in bank.frequencies]
+    return cls(c0, c1, alpha, beta, bank.amplitudes)
+
+  def value(self, t, sines):
+    return self.c0 + self.c1 * t + sum(a * s for a, s in zip(self.amplitudes, sines))
+
+  def at(self, t):
+    return self.value(t, [noise.fast_sin(a + b * t) for a, b in zip(self.alpha, self.beta)])
+
+  def march(self, t0, t1, samples: int):
+    """(t, h(t)) at ``samples`` even steps from t0 to t1.
+
+    The sines advance by the Chebyshev recurrence ``sin(x + (i + 1) d) = 2 cos(d) sin(x + i d) - sin(x + (i - 1) d)``:
+    two multiply-adds per component and step instead of a polynomial sine (the march is 6x faster). Its rounding
+    only moves the bracket's end values by ~1e-6; the refinement evaluates h exactly.
+    """
+    step = (t1 - t0) / (samples - 1)
+    previous = [noise.fast_sin(a + b * (t0 - step)) for a, b in zip(self.alpha, self.beta)]
+    current = [noise.fast_sin(a + b * t0) for a, b in zip(self.alpha, self.beta)]
+    twice_cos = [2 * noise.fast_cos(b * step) for b in self.beta]
+    for i in range(samples):
+      if i:
+        previous, current = current, [c * s - p for c, s, p in zip(twice_cos, current, previous)]
+      t = t0 + i * step
+      yield t, self.value(t, current)
+
+
+class _Rays(NamedTuple):
+  """The rays' march range and h along them."""
+  t0: jax.Array        # [P] first sample depth
+  t1: jax.Array        # [P] last sample depth
+  usable: jax.Array    # [P] bool, the ray can hit
+  h_at: object         # t [P] -> h at origins + t directions [P]
+  cavity: object       # _CavityRays, or None for the lumen
+
+  @classmethod
+  def of(cls, surface, origins, directions, near, far):
+    t0, t1, usable = _march_range(surface, origins, directions, near, far)
+    if isinstance(surface, HeightField):
+      cavity = _CavityRays.along(surface, origins, directions)
+      return cls(t0, t1, usable, cavity.at, cavity)
+    return cls(t0, t1, usable, lambda t: implicit(surface, origins + t[..., None] * directions), None)
+
+  def sample_depth(self, i, samples: int):
+    """Depth of march sample i (cavity: even steps; lumen: geometric steps)."""
+    f = i / (samples - 1)
+    return self.t0 + f * (self.t1 - self.t0) if self.cavity is not None else self.t0 * (self.t1 / self.t0) ** f
+
+
+def first_crossing(surface, origins, directions, samples: int, near: float = 3.0, far: float = 300.0):
+  """Index [P] int32 of the first of ``samples`` march depths inside the tissue; ``samples`` if none is.
+
+  Index 0 (inside already at the first depth) is no valid first hit. One array out, so that XLA evaluates the
+  march once per ray (with several outputs it fuses a copy of the march into each).
+  """
+  rays = _Rays.of(surface, origins, directions, near, far)
+  none = jnp.full(rays.t0.shape, samples, jnp.int32)
+
+  def step(i, index, h_t):
+    return jnp.where((index == samples) & (h_t <= 0), i, index)
+
+  if rays.cavity is not None:   # unrolled: XLA fuses the whole march into one loop over the rays
+    index = none
+    for i, (_, h_t) in enumerate(rays.cavity.march(rays.t0, rays.t1, samples)):
+      index = step(i, index, h_t)
+    return index
+  return jax.lax.fori_loop(0, samples, lambda i, index: step(i, index, rays.h_at(rays.sample_depth(i, samples))),
+                           none)
+
+
+def refine_crossing(surface, origins, directions, index, samples: int, refinements: int, near: float = 3.0,
+                    far: float = 300.0):
+  """The hit between march samples ``index - 1`` and ``index`` by ``refinements`` (>= 1) steps of the Illinois
+  variant of false position (exact for a plane).
 
   Returns ``(t [P], hit [P] bool)``; with unnormalised directions whose camera-frame z is 1, ``t`` is the z-depth.
-  The first sign change among ``samples`` depths is refined by the Illinois variant of false position (exact for
-  a plane).
   """
-  def h_at(t):
-    return implicit(surface, origins + t[..., None] * directions)
+  rays = _Rays.of(surface, origins, directions, near, far)
+  hit = rays.usable & (index > 0) & (index < samples)
+  lo = rays.sample_depth(jnp.clip(index - 1, 0, samples - 2), samples)
+  hi = rays.sample_depth(jnp.clip(index, 1, samples - 1), samples)
 
-  t0, t1, usable, spacing = _march_range(surface, origins, directions, near, far)
-
-  def march(i, state):
-    lo, h_lo, hi, h_hi, found = state
-    f = i / (samples - 1)
-    t = t0 + f * (t1 - t0) if spacing == "linear" else t0 * (t1 / t0) ** f
-    h_t = h_at(t)
-    cross = ~found & (h_t <= 0)
-    advance = ~found & ~cross
-    return (jnp.where(advance, t, lo), jnp.where(advance, h_t, h_lo), jnp.where(cross, t, hi),
-            jnp.where(cross, h_t, h_hi), found | cross)
-
-  h0 = h_at(t0)
-  start_inside = h0 <= 0       # inside already at t0: no valid first hit
-  state = (t0, h0, t0, h0, start_inside)
-  if samples > 16:   # long marches compile and run ~10x faster as a loop
-    state = jax.lax.fori_loop(1, samples, march, state)
-  else:              # a short one fuses best unrolled
-    for i in range(1, samples):
-      state = march(i, state)
-  # Materialise the bracket: XLA would otherwise fuse (recompute) the whole march into each refinement consumer.
-  lo, h_lo, hi, h_hi, found = jax.lax.optimization_barrier(state)
-  hit = usable & found & ~start_inside
+  def false_position(lo, h_lo, hi, h_hi):
+    return jnp.clip(lo + (hi - lo) * h_lo / jnp.maximum(h_lo - h_hi, 1e-12), lo, hi)
 
   def refine(_, state):
-    lo, h_lo, hi, h_hi, kept = state
-    t = jnp.clip(lo + (hi - lo) * h_lo / jnp.maximum(h_lo - h_hi, 1e-12), lo, hi)
-    h_t = h_at(t)
+    lo, h_lo, hi, h_hi, kept, t, h_t = state
     outside = h_t > 0
     # Illinois: halve the value at an end that survives twice in a row, so that convergence stays superlinear.
     h_hi = jnp.where(outside & (kept < 0), 0.5 * h_hi, h_hi)
     h_lo = jnp.where(~outside & (kept > 0), 0.5 * h_lo, h_lo)
-    return (jnp.where(outside, t, lo), jnp.where(outside, h_t, h_lo), jnp.where(outside, hi, t),
-            jnp.where(outside, h_hi, h_t), jnp.where(outside, -1.0, 1.0))
+    bracket = (jnp.where(outside, t, lo), jnp.where(outside, h_t, h_lo), jnp.where(outside, hi, t),
+               jnp.where(outside, h_hi, h_t))
+    t = false_position(*bracket)
+    return (*bracket, jnp.where(outside, -1.0, 1.0), t, rays.h_at(t))
 
-  # kept: +1 lo was kept by the last step, -1 hi was, 0 neither yet.
-  state = (lo, h_lo, hi, h_hi, jnp.zeros_like(lo))
-  for i in range(refinements):
-    state = jax.lax.optimization_barrier(refine(i, state))
-  lo, h_lo, hi, h_hi, _ = state
-  t = jnp.clip(lo + (hi - lo) * h_lo / jnp.maximum(h_lo - h_hi, 1e-12), lo, hi)
-  return jnp.where(hit, t, 0.0), hit
+  # kept: +1 lo was kept by the last step, -1 hi was, 0 neither yet. A loop whose carried state ends with the
+  # step's one evaluation of h: unrolled (or with h computed first), XLA would fuse a copy of every evaluation
+  # into each consumer.
+  h_lo, h_hi = rays.h_at(lo), rays.h_at(hi)
+  t = false_position(lo, h_lo, hi, h_hi)
+  state = (lo, h_lo, hi, h_hi, jnp.zeros_like(lo), t, rays.h_at(t))
+  state = jax.lax.fori_loop(0, refinements - 1, refine, state)   # the last h evaluated is the answer's
+  return jnp.where(hit, state[5], 0.0), hit
 
 
 def sample_cavity(rng: np.random.Generator, base_range, relief_range, longest_wavelength: float,

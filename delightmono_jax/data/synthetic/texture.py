@@ -26,18 +26,25 @@ class Texture(NamedTuple):
   patch_threshold: np.ndarray     # []
 
 
-def albedo(texture: Texture, points):
-  """points [..., 3] world (mm) -> linear RGB albedo [..., 3]."""
-  mix = 0.5 + 0.5 * jnp.tanh(2.0 * noise.fourier_noise(texture.variation, points))[..., None]
-  colour = texture.tissue[0] * (1 - mix) + texture.tissue[1] * mix
+def fields(texture: Texture, points):
+  """points [..., 3] world (mm) -> the texture's four scalar fields [...]: tone mix, vessel, grain, flat patch."""
+  mix = 0.5 + 0.5 * jnp.tanh(2.0 * noise.fourier_noise(texture.variation, points))
   vessel = jnp.maximum(jnp.exp(-(noise.fourier_noise(texture.vessels, points) / texture.vessel_width) ** 2),
                        0.6 * jnp.exp(-(noise.fourier_noise(texture.capillaries, points)
-                                       / texture.capillary_width) ** 2))[..., None]
-  colour = colour * (1 - vessel) + texture.vessel_colour * vessel
-  colour = colour * (1 + noise.fourier_noise(texture.grain, points))[..., None]
-  flat = jnp.clip((noise.fourier_noise(texture.patches, points) - texture.patch_threshold) * 4, 0, 1)[..., None]
-  colour = colour * (1 - flat) + texture.patch_colour * flat
-  return jnp.clip(colour, 0.02, 0.98)
+                                       / texture.capillary_width) ** 2))
+  grain = 1 + noise.fourier_noise(texture.grain, points)
+  flat = jnp.clip((noise.fourier_noise(texture.patches, points) - texture.patch_threshold) * 4, 0, 1)
+  return [mix, vessel, grain, flat]
+
+
+def colour(texture: Texture, mix, vessel, grain, flat):
+  """The four fields [...] -> linear RGB albedo [..., 3]."""
+  mix, vessel, grain, flat = (f[..., None] for f in (mix, vessel, grain, flat))
+  rgb = texture.tissue[0] * (1 - mix) + texture.tissue[1] * mix
+  rgb = rgb * (1 - vessel) + texture.vessel_colour * vessel
+  rgb = rgb * grain
+  rgb = rgb * (1 - flat) + texture.patch_colour * flat
+  return jnp.clip(rgb, 0.02, 0.98)
 
 
 def sample_texture(rng: np.random.Generator, scale: float = 1.0) -> Texture:

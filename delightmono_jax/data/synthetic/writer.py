@@ -20,7 +20,7 @@ import numpy as np
 import delightmono_jax
 from delightmono_jax.data.synthetic import camera, geometry, lighting, presets, render, sequence
 
-RENDERER_VERSION = "1"
+RENDERER_VERSION = "2"
 SPLITS = ("train", "val", "test")
 
 
@@ -190,7 +190,7 @@ def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrit
           "normals": "unit, camera frame, pointing to the camera",
           "radiance": "albedo * illumination, illumination = shading + specular (linear)",
           "camera_response": "s = gain * cos(angle to axis)**vignetting_power * radiance (+ noise: "
-                             "sqrt(shot_noise * s) n1 + read_noise n2); image = clip(s, 0, 1)**(1/gamma), "
+                             "sqrt(shot_noise * s + read_noise**2) n); image = clip(s, 0, 1)**(1/gamma), "
                              "0 outside mask_radius half-diagonals; rgb = round(255 * image)",
           "K": "normalised: row 0 / width, row 1 / height; pixel centres at integers"},
       "splits": {split: splits.count(split) for split in SPLITS},
