@@ -22,7 +22,7 @@ import numpy as np
 from benchmarks.common import flops_of, matmul_flops_per_second, peak_rss_mib, time_fn  # first: XLA flags
 import jax
 from delightmono_jax import config, models
-from delightmono_jax.train import optimizer, state as state_lib, step as step_lib
+from delightmono_jax.train import loss_terms, optimizer, state as state_lib, step as step_lib
 
 CONFIGS = {"baseline": "monodepth2_r18.py", "delightmono": "delightmono_r18.py"}
 _CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "configs"
@@ -65,7 +65,8 @@ class JaxStep:
     networks = models.build_networks(cfg.model)
     init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
     variables = models.init_variables(networks, init_rng, height, width)
-    tx = optimizer.make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch=1000)  # only sets the lr decay step
+    tx = optimizer.make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch=1000,   # only sets the lr decay step
+                                  frozen=loss_terms.idle_groups(cfg.loss))
     self.state = state_lib.create_train_state(variables, tx, state_rng)
     self.batch = random_batch(batch_size, height, width, len(cfg.data.frame_offsets))
     # AOT-compile the trainer's jitted step itself (donation included), not a re-jit of it.

@@ -2,12 +2,14 @@
 import functools
 
 import delightmono_jax  # noqa: F401
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from delightmono_jax import config, models
+from delightmono_jax.models.layers import max_pool_3x3_stride2
 
 
 def _shapes(module, x, train=False):
@@ -120,6 +122,20 @@ def test_batch_norm_eval_uses_running_statistics(encoder_and_variables):
       (x - 0.45) / 0.225, variables["params"]["conv1"]["kernel"], (2, 2), ((3, 3), (3, 3)),
       dimension_numbers=("NHWC", "HWIO", "NHWC"))
   np.testing.assert_allclose(new, 0.1 * conv1.mean(axis=(0, 1, 2)), rtol=1e-4, atol=1e-6)
+  # The running variance moves towards the unbiased batch variance, as torch's does (old var = 1 at init).
+  count = conv1.shape[0] * conv1.shape[1] * conv1.shape[2]
+  unbiased = np.asarray(conv1).reshape(-1, conv1.shape[-1]).var(axis=0) * count / (count - 1)
+  np.testing.assert_allclose(updates["batch_stats"]["bn1"]["var"], 0.9 + 0.1 * unbiased, rtol=1e-4)
+
+
+@pytest.mark.parametrize("shape", [(2, 9, 12, 3), (1, 8, 7, 2)])
+def test_max_pool_equals_reduce_window_max_pool_and_its_gradient(shape):
+  x = _images(shape)
+  reference = lambda v: nn.max_pool(v, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))  # noqa: E731
+  np.testing.assert_array_equal(max_pool_3x3_stride2(x), reference(x))
+  cotangent = jnp.asarray(np.random.default_rng(4).normal(size=reference(x).shape), jnp.float32)
+  np.testing.assert_allclose(jax.vjp(max_pool_3x3_stride2, x)[1](cotangent)[0],
+                             jax.vjp(reference, x)[1](cotangent)[0], rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.slow

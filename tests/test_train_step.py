@@ -7,6 +7,7 @@ import numpy as np
 import optax
 
 from delightmono_jax.models import GROUPS
+from delightmono_jax.train import loss_terms
 from delightmono_jax.train.optimizer import make_optimizer
 from delightmono_jax.train.state import create_train_state
 from delightmono_jax.train.step import make_train_step
@@ -82,3 +83,23 @@ def test_tiny_networks_follow_the_model_interface():
   cfg, _, variables = tiny_setup()
   assert set(variables) == set(GROUPS) and "batch_stats" not in variables["reflectance"]
   assert networks.depth.apply(variables["depth"], jnp.zeros((1, 32, 32, 3)), train=False)[3].shape == (1, 4, 4, 1)
+
+
+def test_groups_no_enabled_term_trains_are_frozen_without_optimiser_state():
+  off = dict(use_pe_reflectance=False, use_degradation=False, use_reconstruction=False, use_ratio=False)
+  cfg, networks, variables = tiny_setup(**off)
+  frozen = loss_terms.idle_groups(cfg.loss)
+  assert frozen == ("reflectance", "illumination")
+  assert loss_terms.idle_groups(tiny_setup()[0].loss) == ()
+  tx = make_optimizer(cfg.optim, GROUPS, steps_per_epoch=100, frozen=frozen)
+  state = create_train_state(variables, tx, jax.random.PRNGKey(0))
+  initial = jax.tree.map(np.asarray, state.params)
+  state, _ = make_train_step(networks, cfg, tx)(state, random_batch())
+  for group in GROUPS:
+    moved = [float(np.abs(np.asarray(a) - b).max())
+             for a, b in zip(jax.tree.leaves(state.params[group]), jax.tree.leaves(initial[group]))]
+    assert (max(moved) == 0) == (group in frozen), group
+  # No Adam moments are kept for the frozen groups: the optimiser state holds only depth's and pose's.
+  moment_leaves = sum(x.size for x in jax.tree.leaves(state.opt_state) if x.ndim > 0)
+  trained = sum(x.size for g in ("depth", "pose") for x in jax.tree.leaves(state.params[g]))
+  assert moment_leaves == 2 * trained

@@ -1,8 +1,12 @@
-"""Small layers shared by the networks: torch-style initialisers, padded convolutions, nearest upsampling."""
+"""Small layers shared by the networks: torch-style initialisers, batch norm, padded convolutions, max pooling,
+nearest upsampling."""
 from typing import Any
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
+
+from delightmono_jax.ops.normalization import batch_norm_train
 
 # torchvision's ResNet init: kaiming_normal_(mode="fan_out", nonlinearity="relu") (jax "normal" is untruncated).
 KAIMING_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
@@ -16,6 +20,37 @@ def parse_dtype(name: str) -> Any:
   if name not in dtypes:
     raise ValueError(f"model.dtype: got {name!r}, expected one of {sorted(dtypes)}")
   return dtypes[name]
+
+
+class BatchNorm(nn.Module):
+  """torch ``BatchNorm2d`` on ``[..., C]``: params ``scale``/``bias``, statistics ``mean``/``var`` (flax's names).
+
+  Statistics and normalisation in float32, output in ``dtype``. Training mode normalises by the batch's biased
+  variance and moves the running variance towards the unbiased one, as torch does; ``momentum`` is flax's
+  (0.9 == torch's 0.1).
+  """
+  use_running_average: bool
+  momentum: float = 0.9
+  epsilon: float = 1e-5
+  dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, x):
+    channels = x.shape[-1]
+    scale = self.param("scale", nn.initializers.ones, (channels,), jnp.float32)
+    bias = self.param("bias", nn.initializers.zeros, (channels,), jnp.float32)
+    running_mean = self.variable("batch_stats", "mean", jnp.zeros, (channels,), jnp.float32)
+    running_var = self.variable("batch_stats", "var", jnp.ones, (channels,), jnp.float32)
+    x = x.astype(jnp.float32)
+    if self.use_running_average:
+      y = (x - running_mean.value) * (jax.lax.rsqrt(running_var.value + self.epsilon) * scale) + bias
+      return y.astype(self.dtype)
+    y, mean, var = batch_norm_train(x, scale, bias, self.epsilon)
+    if not self.is_initializing():
+      n = x.size // channels
+      running_mean.value = self.momentum * running_mean.value + (1 - self.momentum) * mean
+      running_var.value = self.momentum * running_var.value + (1 - self.momentum) * var * (n / max(n - 1, 1))
+    return y.astype(self.dtype)
 
 
 class PaddedConv(nn.Module):
@@ -38,3 +73,22 @@ def upsample_nearest(x):
   """Nearest-neighbour x2 upsampling (torch F.interpolate(scale_factor=2, mode="nearest")): [B,H,W,C] ->
   [B,2H,2W,C]."""
   return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
+
+
+def max_pool_3x3_stride2(x):
+  """torch ``MaxPool2d(3, stride=2, padding=1)`` on [B,H,W,C]: the max of the nine strided slices of the input
+  padded with -inf.
+
+  Its gradient is a few elementwise selects; that of ``nn.max_pool`` (reduce-window, differentiated through
+  select-and-scatter) costs XLA:CPU ~10x more. Ties get split gradients instead of torch's first-index choice;
+  after a ReLU the tied values are zeros, whose gradient the ReLU drops, so the networks' gradients agree.
+  """
+  _, height, width, _ = x.shape
+  out_h, out_w = (height - 1) // 2 + 1, (width - 1) // 2 + 1
+  padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=-jnp.inf)
+  out = None
+  for i in range(3):
+    for j in range(3):
+      tap = padded[:, i:i + 2 * out_h - 1:2, j:j + 2 * out_w - 1:2]
+      out = tap if out is None else jnp.maximum(out, tap)
+  return out

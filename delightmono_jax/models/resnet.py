@@ -9,7 +9,7 @@ from typing import Any
 import flax.linen as nn
 import jax.numpy as jnp
 
-from delightmono_jax.models.layers import KAIMING_FAN_OUT
+from delightmono_jax.models.layers import KAIMING_FAN_OUT, BatchNorm, max_pool_3x3_stride2
 
 # num_layers -> (bottleneck block?, blocks per stage)
 ARCHITECTURES = {18: (False, (2, 2, 2, 2)), 34: (False, (3, 4, 6, 3)), 50: (True, (3, 4, 6, 3))}
@@ -36,11 +36,7 @@ def _conv(features, kernel, stride, name, dtype):
 
 
 def _batch_norm(train, name, dtype):
-  # flax momentum 0.9 == torch momentum 0.1; statistics are kept (and reduced) in float32; the variance is
-  # mean((x - mean)^2) as torch computes it, not E[x^2] - mean^2, which cancels badly on small batches.
-  # Unlike torch, the running variance is updated with the biased batch variance (a factor n/(n-1)).
-  return nn.BatchNorm(use_running_average=not train, momentum=0.9, epsilon=1e-5, dtype=dtype,
-                      param_dtype=jnp.float32, use_fast_variance=False, name=name)
+  return BatchNorm(use_running_average=not train, dtype=dtype, name=name)
 
 
 class ResidualBlock(nn.Module):
@@ -91,7 +87,7 @@ class ResNetEncoder(nn.Module):
     x = _conv(64, 7, 2, "conv1", self.dtype)(x)
     x = nn.relu(_batch_norm(train, "bn1", self.dtype)(x))
     features = [x]
-    x = nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))
+    x = max_pool_3x3_stride2(x)
     for stage, (planes, num_blocks) in enumerate(zip((64, 128, 256, 512), blocks), start=1):
       for b in range(num_blocks):
         stride = 2 if stage > 1 and b == 0 else 1

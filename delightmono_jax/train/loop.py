@@ -138,7 +138,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   total_steps = cfg.train.max_steps or cfg.train.epochs * steps_per_epoch
 
   networks = networks or models.build_networks(cfg.model)
-  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch)
+  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=loss_terms.idle_groups(cfg.loss))
   init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
   rep = sharding.replicated(mesh)
   state = jax.jit(lambda: create_train_state(initial_variables(networks, cfg, init_rng), tx, state_rng),

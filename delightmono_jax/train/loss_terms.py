@@ -29,6 +29,12 @@ def enabled_terms(loss_cfg) -> tuple[str, ...]:
   return tuple(t for t in TERMS if getattr(loss_cfg, f"use_{t}"))
 
 
+def idle_groups(loss_cfg) -> tuple[str, ...]:
+  """The groups none of whose terms is enabled (the baseline's reflectance and illumination nets)."""
+  enabled = set(enabled_terms(loss_cfg))
+  return tuple(g for g, names in GROUP_TERMS.items() if not enabled & set(names))
+
+
 def weighted_sum(terms: dict, loss_cfg, names) -> jax.Array:
   return sum((getattr(loss_cfg, f"w_{n}") * terms[n] for n in names if n in terms), jnp.zeros(()))
 

@@ -9,8 +9,9 @@ def learning_rate_schedule(optim_cfg, steps_per_epoch: int) -> optax.Schedule:
                                  decay_rate=optim_cfg.decay_factor, staircase=True)
 
 
-def make_optimizer(optim_cfg, groups, steps_per_epoch: int) -> optax.GradientTransformation:
-  """Each group gets its own Adam state (b1, b2 from the config) over the same schedule."""
+def make_optimizer(optim_cfg, groups, steps_per_epoch: int, frozen=()) -> optax.GradientTransformation:
+  """Each group gets its own Adam state (b1, b2 from the config) over the same schedule; ``frozen`` groups (those
+  no enabled term trains, whose Adam update would be exactly zero) get none and are left unchanged."""
   schedule = learning_rate_schedule(optim_cfg, steps_per_epoch)
 
   def group_tx():
@@ -20,4 +21,5 @@ def make_optimizer(optim_cfg, groups, steps_per_epoch: int) -> optax.GradientTra
   def labels(params):
     return {group: jax.tree.map(lambda _, g=group: g, params[group]) for group in params}
 
-  return optax.partition({group: group_tx() for group in groups}, labels)
+  return optax.partition({group: optax.set_to_zero() if group in frozen else group_tx() for group in groups},
+                         labels)

@@ -1,0 +1,55 @@
+"""The encoders' max pool and batch norm (fwd + bwd, jit) against flax's ``nn.max_pool`` / ``nn.BatchNorm``.
+
+At the shapes of the ResNet-18 encoders at 128x160 (depth net batch 4, pose net batch 8), side by side in one
+process, interleaved. Run: python -m benchmarks.layers [--repeats 7]
+"""
+import argparse
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from benchmarks.common import time_fn
+from delightmono_jax.models.layers import BatchNorm, max_pool_3x3_stride2
+
+SHAPES = ((8, 64, 80, 64), (4, 64, 80, 64), (8, 32, 40, 64), (4, 32, 40, 64), (8, 16, 20, 128), (4, 4, 5, 512))
+
+
+def pool_grad(pool):
+  return jax.jit(lambda x, g: jax.vjp(pool, x)[1](g)[0])
+
+
+def norm_grad(module):
+  def loss(params, stats, x, g):
+    y, _ = module.apply({"params": params, "batch_stats": stats}, x, mutable=["batch_stats"])
+    return jnp.sum(y * g)
+  return jax.jit(jax.grad(loss, argnums=(0, 2)))
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--repeats", type=int, default=7)
+  args = parser.parse_args()
+  flax_pool = lambda x: nn.max_pool(x, (3, 3), strides=(2, 2), padding=((1, 1), (1, 1)))  # noqa: E731
+  pools = {"nn.max_pool": pool_grad(flax_pool), "max_pool_3x3_stride2": pool_grad(max_pool_3x3_stride2)}
+  norms = {"nn.BatchNorm": nn.BatchNorm(use_running_average=False, momentum=0.9, epsilon=1e-5,
+                                        use_fast_variance=False),
+           "layers.BatchNorm": BatchNorm(use_running_average=False)}
+  grads = {name: norm_grad(module) for name, module in norms.items()}
+  print("fwd + bwd, ms (median of", args.repeats, "after a warm-up)")
+  for shape in SHAPES:
+    x = jax.random.normal(jax.random.PRNGKey(0), shape)
+    row = []
+    if shape[1] == 64 and shape[2] == 80:
+      pooled = jax.eval_shape(flax_pool, x)
+      g = jax.random.normal(jax.random.PRNGKey(1), pooled.shape)
+      row += [f"{name} {1e3 * time_fn(fn, x, g, repeats=args.repeats):.2f}" for name, fn in pools.items()]
+    g = jax.random.normal(jax.random.PRNGKey(2), shape)
+    for name, module in norms.items():
+      variables = module.init(jax.random.PRNGKey(0), x)
+      row.append(f"{name} {1e3 * time_fn(grads[name], variables['params'], variables['batch_stats'], x, g, repeats=args.repeats):.2f}")
+    print(f"  {str(shape):18s} " + ", ".join(row))
+
+
+if __name__ == "__main__":
+  main()
