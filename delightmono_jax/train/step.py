@@ -39,16 +39,19 @@ def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[Tr
   rng = jax.random.fold_in(state.rng, state.step)
   grad_fn = jax.value_and_grad(loss_and_aux, has_aux=True)
   (total, (terms, new_stats)), grads = grad_fn(state.params, state.batch_stats, batch, rng, networks, cfg)
-  updates, new_opt_state = tx.update(grads, state.opt_state, state.params)
-  new_params = optax.apply_updates(state.params, updates)
   grads_finite = {g: _finite(grads[g]) for g in grads}
   terms_finite = {name: jnp.isfinite(value) for name, value in terms.items()}
   ok = jnp.all(jnp.stack([*grads_finite.values(), *terms_finite.values()]))
-  keep = lambda new, old: jax.tree.map(lambda n, o: jnp.where(ok, n, o), new, old)  # noqa: E731
-  new_state = state.replace(step=state.step + 1,
-                            params=keep(new_params, state.params),
-                            batch_stats=keep(new_stats, state.batch_stats),
-                            opt_state=keep(new_opt_state, state.opt_state))
+
+  def update(_):
+    updates, new_opt_state = tx.update(grads, state.opt_state, state.params)
+    return optax.apply_updates(state.params, updates), new_stats, new_opt_state
+
+  # A conditional, not a select between old and new: the update then runs in place in the donated buffers
+  # (selecting made XLA copy every optimiser-state leaf to keep the old values alive).
+  params, batch_stats, opt_state = jax.lax.cond(
+      ok, update, lambda _: (state.params, state.batch_stats, state.opt_state), None)
+  new_state = state.replace(step=state.step + 1, params=params, batch_stats=batch_stats, opt_state=opt_state)
   metrics = {"loss": total, "finite": ok, **{f"loss/{k}": v for k, v in terms.items()},
              **{f"finite/{k}": v for k, v in terms_finite.items()},
              **{f"finite/grad_{k}": v for k, v in grads_finite.items()},
