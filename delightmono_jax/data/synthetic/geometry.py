@@ -5,7 +5,7 @@ zero on the tissue. The outward unit normal (pointing into the free space, so to
 ``grad h / |grad h|``.
 
 - ``HeightField``: the open cavity, ``z = base + tilt . (x, y) + relief(x, y)`` with a multi-octave relief;
-  the camera looks along +z from below it.
+  the camera looks along +z from below it; ``h = base + tilt . (x, y) + relief(x, y) - z``.
 - ``Tube``: the lumen around a wobbling centreline ``(cx(z), cy(z))``, radius ``radius * (1 + relief) - folds``
   with haustral folds (periodic ridges along z, three lobes around the circumference).
 
@@ -49,11 +49,10 @@ def centreline(tube: Tube, z):
 
 
 def implicit(surface, points):
-  """h(points [..., 3]) -> [...]: > 0 in free space, 0 on the tissue (mm, about the distance to it)."""
-  if isinstance(surface, HeightField):
-    xy = points[..., :2]
-    height = surface.base + xy @ surface.tilt + noise.fourier_noise(surface.relief, xy)
-    return height - points[..., 2]
+  """The lumen's h(points [..., 3]) -> [...]: > 0 in free space, 0 on the tissue (mm, about the distance to it).
+
+  The cavity's h is evaluated along rays (``_CavityRays``), where its phases are linear in the depth.
+  """
   if isinstance(surface, Tube):
     z = points[..., 2]
     offset = points[..., :2] - centreline(surface, z)
@@ -70,7 +69,7 @@ def implicit(surface, points):
     radius = surface.radius * (1 + noise.fourier_noise(surface.relief, ring)
                                - surface.fold_depth * ridge * lobes)
     return radius - rho
-  raise ValueError(f"surface: expected HeightField or Tube, got {type(surface).__name__}")
+  raise ValueError(f"surface: expected a Tube, got {type(surface).__name__}")
 
 
 def gradient(surface, points):
