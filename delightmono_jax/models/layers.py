@@ -80,8 +80,9 @@ def max_pool_3x3_stride2(x):
   padded with -inf.
 
   Its gradient is a few elementwise selects; that of ``nn.max_pool`` (reduce-window, differentiated through
-  select-and-scatter) costs XLA:CPU ~10x more. Ties get split gradients instead of torch's first-index choice;
-  after a ReLU the tied values are zeros, whose gradient the ReLU drops, so the networks' gradients agree.
+  select-and-scatter) costs XLA:CPU 4-7x more (``python -m benchmarks.layers``). Ties get split gradients
+  instead of torch's first-index choice; after a ReLU the tied values are zeros, whose gradient the ReLU drops,
+  so the networks' gradients agree.
   """
   _, height, width, _ = x.shape
   out_h, out_w = (height - 1) // 2 + 1, (width - 1) // 2 + 1

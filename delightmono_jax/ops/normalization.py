@@ -1,8 +1,8 @@
 """Batch normalisation in training mode, with a hand-written gradient whose reductions are matrix-vector products.
 
 XLA:CPU sums a large ``[M, C]`` activation over M (the statistics, and the scale/bias gradients of
-autodiffed batch norm) through a slow reduce-window tree; as ``ones[M] @ x`` it runs at memory speed (4.6x
-faster fwd+bwd on the ResNet stem's ``[8, 64, 80, 64]``).
+autodiffed batch norm) through a slow reduce-window tree; as ``ones[M] @ x`` it runs at memory speed (5.6x
+faster fwd+bwd on the pose net's stem activations ``[8, 64, 80, 64]``, ``python -m benchmarks.layers``).
 """
 import functools
 
