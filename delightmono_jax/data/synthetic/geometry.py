@@ -123,8 +123,8 @@ class _CavityRays(NamedTuple):
     """(t, h(t)) at ``samples`` even steps from t0 to t1.
 
     The sines advance by the Chebyshev recurrence ``sin(x + (i + 1) d) = 2 cos(d) sin(x + i d) - sin(x + (i - 1) d)``:
-    two multiply-adds per component and step instead of a polynomial sine (the cast ran 6.7x faster when this replaced them). Its rounding
-    only moves the bracket's end values by ~1e-6; the refinement evaluates h exactly.
+    two multiply-adds per component and step instead of a polynomial sine (the cast ran 6.7x faster when this
+    replaced them). Its rounding only moves the bracket's end values by ~1e-6; the refinement evaluates h exactly.
     """
     step = (t1 - t0) / (samples - 1)
     previous = [noise.fast_sin(a + b * (t0 - step)) for a, b in zip(self.alpha, self.beta)]
