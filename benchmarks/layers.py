@@ -1,7 +1,8 @@
-"""The encoders' max pool and batch norm (fwd + bwd, jit) against flax's ``nn.max_pool`` / ``nn.BatchNorm``.
+"""The encoders' max pool and batch norm (fwd + bwd, jit) against flax's ``nn.max_pool`` / ``nn.BatchNorm``, and
+the train step's squared gradient norm (``ops.reductions.sum_of_squares``) against ``jnp.sum(x * x)``.
 
-At the shapes of the ResNet-18 encoders at 128x160 (depth net batch 4, pose net batch 8), side by side in one
-process, interleaved. Run: python -m benchmarks.layers [--repeats 7]
+At the shapes of the ResNet-18 encoders at 128x160 (depth net batch 4, pose net batch 8) and of their kernels,
+side by side in one process. Run: python -m benchmarks.layers [--repeats 7]
 """
 import argparse
 
@@ -11,8 +12,10 @@ import jax.numpy as jnp
 
 from benchmarks.common import time_fn
 from delightmono_jax.models.layers import BatchNorm, max_pool_3x3_stride2
+from delightmono_jax.ops.reductions import sum_of_squares
 
 SHAPES = ((8, 64, 80, 64), (4, 64, 80, 64), (8, 32, 40, 64), (4, 32, 40, 64), (8, 16, 20, 128), (4, 4, 5, 512))
+KERNELS = ((3, 3, 512, 512), (3, 3, 256, 256), (3, 3, 64, 64), (512,))
 
 
 def pool_grad(pool):
@@ -47,8 +50,15 @@ def main():
     g = jax.random.normal(jax.random.PRNGKey(2), shape)
     for name, module in norms.items():
       variables = module.init(jax.random.PRNGKey(0), x)
-      row.append(f"{name} {1e3 * time_fn(grads[name], variables['params'], variables['batch_stats'], x, g, repeats=args.repeats):.2f}")
+      seconds = time_fn(grads[name], variables["params"], variables["batch_stats"], x, g, repeats=args.repeats)
+      row.append(f"{name} {1e3 * seconds:.2f}")
     print(f"  {str(shape):18s} " + ", ".join(row))
+  squares = {"jnp.sum(x * x)": jax.jit(lambda x: jnp.sum(x * x)), "sum_of_squares": jax.jit(sum_of_squares)}
+  print("squared norm of a kernel, ms")
+  for shape in KERNELS:
+    x = jax.random.normal(jax.random.PRNGKey(3), shape)
+    print(f"  {str(shape):18s} " + ", ".join(f"{name} {1e3 * time_fn(fn, x, repeats=args.repeats):.3f}"
+                                          for name, fn in squares.items()))
 
 
 if __name__ == "__main__":

@@ -1,26 +1,21 @@
 """Batch normalisation in training mode, with a hand-written gradient whose reductions are matrix-vector products.
 
-XLA:CPU sums a large ``[M, C]`` activation over M (the statistics, and the scale/bias gradients of
-autodiffed batch norm) through a slow reduce-window tree; as ``ones[M] @ x`` it runs at memory speed (5.6x
-faster fwd+bwd on the pose net's stem activations ``[8, 64, 80, 64]``, ``python -m benchmarks.layers``).
+Autodiffed batch norm sums ``[M, C]`` activations over M (the statistics, the scale/bias gradients) through
+XLA:CPU's slow reduce-window trees; ``reductions.column_sum`` runs them at memory speed.
 """
 import functools
 
 import jax
-import jax.numpy as jnp
 
-
-def _column_sum(m: jax.Array) -> jax.Array:
-  """``[M, C] -> [C]`` sum over rows, as a matrix-vector product."""
-  return jnp.ones((m.shape[0],), m.dtype) @ m
+from delightmono_jax.ops.reductions import column_sum
 
 
 def _statistics(x: jax.Array):
   rows = x.reshape(-1, x.shape[-1])
   n = rows.shape[0]
-  mean = _column_sum(rows) / n
+  mean = column_sum(rows) / n
   centred = rows - mean
-  var = _column_sum(centred * centred) / n   # two-pass, as torch: E[x^2] - mean^2 cancels on small batches
+  var = column_sum(centred * centred) / n   # two-pass, as torch: E[x^2] - mean^2 cancels on small batches
   return rows, centred, mean, var
 
 
@@ -47,8 +42,8 @@ def _backward(epsilon, residuals, cotangents):
   n, channels = centred.shape
   g = g_y.reshape(n, channels)
   xhat = centred * inv
-  d_bias = _column_sum(g)
-  d_scale = _column_sum(g * xhat)
+  d_bias = column_sum(g)
+  d_scale = column_sum(g * xhat)
   d_x = (scale * inv / n) * (n * g - d_bias - xhat * d_scale) + g_mean / n + (2.0 / n) * g_var * centred
   return d_x.reshape(g_y.shape), d_scale, d_bias
 

@@ -2,8 +2,9 @@
 
 ``stop_gradient`` routing (see ``loss_terms``) makes one ``jax.grad`` of the summed loss give each parameter group
 exactly the gradient of its own terms; ``tests/test_train_routing.py`` proves it against ``jax.grad`` of each group's
-loss alone. A step whose loss or gradient is not finite leaves params, statistics and optimiser state unchanged (the step counter
-still advances past the batch) and its metrics say which term or group failed.
+loss alone. A step whose loss or gradient is not finite leaves params, statistics and optimiser state unchanged (the
+step counter still advances past the batch) and its metrics say which term or group failed; a group's gradient counts
+as finite when its squared norm is, which one pass gives for both the check and the ``grad_norm`` metric.
 """
 import functools
 
@@ -11,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from delightmono_jax.ops.reductions import sum_of_squares
 from delightmono_jax.train import forward as forward_lib
 from delightmono_jax.train import loss_terms
 from delightmono_jax.train.sharding import data_sharded, replicated
@@ -31,15 +33,17 @@ def loss_and_aux(params, batch_stats, batch, rng, networks, cfg, routed: bool = 
   return total, (terms, {**batch_stats, **new_stats})
 
 
-def _finite(tree) -> jax.Array:
-  return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+def _squared_norm(tree) -> jax.Array:
+  """Not finite iff a leaf holds a NaN or inf (or the norm overflows float32: |g| > 1.8e19, divergence too)."""
+  return sum((sum_of_squares(x) for x in jax.tree.leaves(tree)), jnp.zeros(()))
 
 
 def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[TrainState, dict]:
   rng = jax.random.fold_in(state.rng, state.step)
   grad_fn = jax.value_and_grad(loss_and_aux, has_aux=True)
   (total, (terms, new_stats)), grads = grad_fn(state.params, state.batch_stats, batch, rng, networks, cfg)
-  grads_finite = {g: _finite(grads[g]) for g in grads}
+  squared_norms = {g: _squared_norm(grads[g]) for g in grads}
+  grads_finite = {g: jnp.isfinite(v) for g, v in squared_norms.items()}
   terms_finite = {name: jnp.isfinite(value) for name, value in terms.items()}
   ok = jnp.all(jnp.stack([*grads_finite.values(), *terms_finite.values()]))
 
@@ -55,7 +59,7 @@ def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[Tr
   metrics = {"loss": total, "finite": ok, **{f"loss/{k}": v for k, v in terms.items()},
              **{f"finite/{k}": v for k, v in terms_finite.items()},
              **{f"finite/grad_{k}": v for k, v in grads_finite.items()},
-             **{f"grad_norm/{g}": optax.tree.norm(grads[g]) for g in grads}}
+             **{f"grad_norm/{g}": jnp.sqrt(v) for g, v in squared_norms.items()}}
   return new_state, metrics
 
 
