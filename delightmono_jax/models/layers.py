@@ -1,5 +1,6 @@
 """Small layers shared by the networks: torch-style initialisers, batch norm, padded convolutions, max pooling,
 nearest upsampling."""
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -76,20 +77,16 @@ def upsample_nearest(x):
 
 
 def max_pool_3x3_stride2(x):
-  """torch ``MaxPool2d(3, stride=2, padding=1)`` on [B,H,W,C]: the max of the nine strided slices of the input
-  padded with -inf.
+  """torch ``MaxPool2d(3, stride=2, padding=1)`` on [B,H,W,C], separably: the max of three column-strided slices of
+  the input padded with -inf, then of three row-strided slices of that.
 
   Its gradient is a few elementwise selects; that of ``nn.max_pool`` (reduce-window, differentiated through
-  select-and-scatter) costs XLA:CPU 4-7x more (``python -m benchmarks.layers``). Ties get split gradients
-  instead of torch's first-index choice; after a ReLU the tied values are zeros, whose gradient the ReLU drops,
-  so the networks' gradients agree.
+  select-and-scatter) costs XLA:CPU about 10x more (``python -m benchmarks.layers``), that of the max of all nine
+  2-D slices 1.1-2x more (benchmarks/RESULTS.md). Ties get split gradients instead of torch's first-index choice;
+  after a ReLU the tied values are zeros, whose gradient the ReLU drops, so the networks' gradients agree.
   """
   _, height, width, _ = x.shape
   out_h, out_w = (height - 1) // 2 + 1, (width - 1) // 2 + 1
   padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=-jnp.inf)
-  out = None
-  for i in range(3):
-    for j in range(3):
-      tap = padded[:, i:i + 2 * out_h - 1:2, j:j + 2 * out_w - 1:2]
-      out = tap if out is None else jnp.maximum(out, tap)
-  return out
+  columns = functools.reduce(jnp.maximum, [padded[:, :, j:j + 2 * out_w - 1:2] for j in range(3)])
+  return functools.reduce(jnp.maximum, [columns[:, i:i + 2 * out_h - 1:2] for i in range(3)])
