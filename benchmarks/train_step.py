@@ -1,9 +1,9 @@
 """Train-step throughput, side by side in one process: the DeLightMono step, the Monodepth2 baseline step (both
 JAX, built as the trainer builds them) and the PyTorch Monodepth2 step of ``benchmarks/torch_monodepth2.py``.
 
-Per size: images/s (batch / median step time), compile time, XLA's memory analysis and FLOPs of each JAX step,
-the achieved FLOP/s next to this machine's f32 matmul throughput measured just before, and the ratios the
-targets name (JAX baseline / torch throughput >= 1.5; DeLightMono / baseline step time <= 1.6). The timed steps
+Per size: images/s (batch / median step time), the process's CPU time per step, compile time, XLA's memory
+analysis and FLOPs of each JAX step, the achieved FLOP/s next to this machine's f32 matmul throughput measured
+just before, and the ratios the targets name (JAX baseline / torch throughput >= 1.5; DeLightMono / baseline step time <= 1.6). The timed steps
 alternate between the measurements (one step of each per round, the order rotated every round) so that a change
 of machine load affects all of them alike. Optionally the loader's rate on synthetic-format PNGs.
 
@@ -141,18 +141,23 @@ def measure_size(height: int, width: int, batch_size: int, args) -> None:
   matmul = matmul_flops_per_second()
   print(f"  f32 matmul 2048^3 (jnp): {matmul / 1e9:.1f} GFLOP/s ({load()})")
   times = {name: [] for name in fns}
+  cpu_times = {name: [] for name in fns}
   names = list(fns)
   for round_index in range(args.steps):
     shift = round_index % len(names)
     for name in names[shift:] + names[:shift]:
+      cpu_start = time.process_time()
       times[name].append(time_fn(fns[name], repeats=1, warmup=0))
+      cpu_times[name].append(time.process_time() - cpu_start)
   medians = {name: statistics.median(t) for name, t in times.items()}
   print(f"  {args.steps} timed rounds after {args.warmup} warmup ({load()}):")
   for name, seconds in medians.items():
     achieved = fns[name].flops / seconds
+    cpu = statistics.median(cpu_times[name])
     print(f"  {name:16s} {batch_size / seconds:7.2f} images/s, {1e3 * seconds:8.1f} ms/step median (min "
-          f"{1e3 * min(times[name]):.1f}, max {1e3 * max(times[name]):.1f}), {achieved / 1e9:6.1f} GFLOP/s "
-          f"achieved = {100 * achieved / matmul:.0f}% of matmul, last loss {fns[name].loss:.4f}")
+          f"{1e3 * min(times[name]):.1f}, max {1e3 * max(times[name]):.1f}), CPU {1e3 * cpu:.0f} ms/step "
+          f"({cpu / seconds:.2f} cores busy), {achieved / 1e9:6.1f} GFLOP/s achieved = "
+          f"{100 * achieved / matmul:.0f}% of matmul, last loss {fns[name].loss:.4f}")
   print(f"  DeLightMono / baseline step time (jax): {medians['jax delightmono'] / medians['jax baseline']:.2f}"
         f"  (target <= 1.6)")
   if "torch baseline" in medians:
