@@ -4,8 +4,8 @@
 
 Prints frames/s of render_frame (ray cast, albedo, light, sensor with noise, uint8; excluding PNG writing) at
 256x320 and 128x160 for the default preset (laparoscopy) and at 256x320 for the colon preset, wall and
-process-CPU time (the CPU may be shared), then renders the default preset
-(laparoscopy) into a temporary directory: wall time, size on disk, image brightness quartiles.
+process-CPU time (the CPU may be shared), then renders the whole default preset into a temporary directory:
+wall time, size on disk, image brightness quartiles.
 """
 import argparse
 import json

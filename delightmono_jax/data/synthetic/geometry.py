@@ -120,7 +120,7 @@ class _CavityRays(NamedTuple):
     return self.value(t, [noise.fast_sin(a + b * t) for a, b in zip(self.alpha, self.beta)])
 
   def march(self, t0, t1, samples: int):
-    """(t, h(t)) at ``samples`` even steps from t0 to t1.
+    """h at ``samples`` even steps from t0 to t1.
 
     The sines advance by the Chebyshev recurrence ``sin(x + (i + 1) d) = 2 cos(d) sin(x + i d) - sin(x + (i - 1) d)``:
     two multiply-adds per component and step instead of a polynomial sine (the cast ran 6.7x faster when this
@@ -133,8 +133,7 @@ class _CavityRays(NamedTuple):
     for i in range(samples):
       if i:
         previous, current = current, [c * s - p for c, s, p in zip(twice_cos, current, previous)]
-      t = t0 + i * step
-      yield t, self.value(t, current)
+      yield self.value(t0 + i * step, current)
 
 
 class _Rays(NamedTuple):
@@ -173,7 +172,7 @@ def first_crossing(surface, origins, directions, samples: int, near: float = 3.0
 
   if rays.cavity is not None:   # unrolled: XLA fuses the whole march into one loop over the rays
     index = none
-    for i, (_, h_t) in enumerate(rays.cavity.march(rays.t0, rays.t1, samples)):
+    for i, h_t in enumerate(rays.cavity.march(rays.t0, rays.t1, samples)):
       index = step(i, index, h_t)
     return index
   return jax.lax.fori_loop(0, samples, lambda i, index: step(i, index, rays.h_at(rays.sample_depth(i, samples))),
