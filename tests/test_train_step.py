@@ -10,7 +10,7 @@ from delightmono_jax.models import GROUPS
 from delightmono_jax.train import loss_terms
 from delightmono_jax.train.optimizer import make_optimizer
 from delightmono_jax.train.state import create_train_state
-from delightmono_jax.train.step import make_train_step
+from delightmono_jax.train.step import loss_and_aux, make_train_step
 from tests.tiny_networks import tiny_networks
 from tests.train_fixtures import random_batch, tiny_setup
 
@@ -103,3 +103,17 @@ def test_groups_no_enabled_term_trains_are_frozen_without_optimiser_state():
   moment_leaves = sum(x.size for x in jax.tree.leaves(state.opt_state) if x.ndim > 0)
   trained = sum(x.size for g in ("depth", "pose") for x in jax.tree.leaves(state.params[g]))
   assert moment_leaves == 2 * trained
+
+
+def test_grad_norm_metrics_are_the_norms_of_each_groups_gradient():
+  cfg, networks, variables = tiny_setup()
+  tx, state = _state(cfg, variables)
+  batch = random_batch()
+  rng = jax.random.fold_in(state.rng, state.step)   # the step's own loss rng
+  grads = jax.grad(lambda p: loss_and_aux(p, state.batch_stats, batch, rng, networks, cfg)[0])(state.params)
+  _, metrics = make_train_step(networks, cfg, tx)(state, batch)
+  for group in GROUPS:
+    expected = np.sqrt(sum(np.sum(np.asarray(g, np.float64) ** 2) for g in jax.tree.leaves(grads[group])))
+    assert expected > 0, group
+    np.testing.assert_allclose(float(metrics[f"grad_norm/{group}"]), expected, rtol=1e-4)
+    assert bool(metrics[f"finite/grad_{group}"])
