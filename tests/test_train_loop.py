@@ -81,3 +81,19 @@ def test_skip_mode_counts_the_skipped_steps(dataset, tmp_path):
   cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, skip_nonfinite=True))
   result = loop.train(cfg, tmp_path / "w", dataset, networks=networks)
   assert result.skipped_steps == 3 and result.history[-1]["skipped_steps"] == 3
+
+
+def test_relative_workdir_trains_checkpoints_and_restores(dataset, tmp_path, monkeypatch):
+  """orbax refuses relative paths; every path a user types is taken relative to the current directory."""
+  monkeypatch.chdir(tmp_path)
+  loop.train(_cfg(2), "runs/rel", dataset, networks=tiny_networks())
+  assert (tmp_path / "runs" / "rel" / "checkpoints" / "2").is_dir()
+  cfg, variables = restore_for_inference("runs/rel")
+  assert cfg.name == "loop_test" and set(variables) == {"depth", "pose", "reflectance", "illumination"}
+  resumed = loop.train(_cfg(3), "runs/rel", dataset, resume=True, networks=tiny_networks())
+  assert int(resumed.state.step) == 3
+
+
+def test_a_leftover_temporary_checkpoint_does_not_block_a_fresh_run(dataset, tmp_path):
+  (tmp_path / "w" / "checkpoints" / "30.orbax-checkpoint-tmp").mkdir(parents=True)
+  assert int(loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks()).state.step) == 2

@@ -30,7 +30,7 @@ class Checkpoints:
   """Saves and restores training checkpoints under ``workdir/checkpoints``."""
 
   def __init__(self, workdir, keep: int = 3):
-    self.directory = pathlib.Path(workdir) / CHECKPOINT_DIR
+    self.directory = pathlib.Path(workdir).absolute() / CHECKPOINT_DIR  # orbax refuses relative paths
     policy = _policies.AnyPreservationPolicy([
         _policies.LatestN(keep),
         _policies.BestN(get_metric_fn=lambda m: m["value"], reverse=True, n=1,
@@ -88,7 +88,7 @@ def check_fingerprint(meta: dict, cfg, where) -> None:
 
 def _step_dir(path: pathlib.Path) -> tuple[pathlib.Path, int]:
   """A workdir, its checkpoints/ folder, or one step directory -> (checkpoints root, step)."""
-  path = pathlib.Path(path)
+  path = pathlib.Path(path).absolute()  # orbax refuses relative paths
   if not path.exists():
     raise FileNotFoundError(f"checkpoint path {path} does not exist")
   if (path / "meta").is_dir() and (path / "state").is_dir():
@@ -134,7 +134,7 @@ def restore_for_inference(path):
   try:
     meta = checkpointer.load_checkpointables(step, {"meta": None})["meta"]
     cfg = config_lib.from_dict(json.loads(meta["config"]))
-    _check_workdir_config(pathlib.Path(path), meta, root / str(step))
+    _check_workdir_config(pathlib.Path(path).absolute(), meta, root / str(step))
     abstract = _inference_abstract(checkpointer.checkpointables_metadata(step).metadata["state"])
     state = checkpointer.load_checkpointables(step, {"state": abstract})["state"]
   finally:

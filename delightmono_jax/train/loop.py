@@ -117,9 +117,9 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   ``networks`` replaces ``models.build_networks(cfg.model)`` (research forks, fast tests).
   """
   from delightmono_jax.eval.inference import inference_fn
-  workdir = pathlib.Path(workdir)
+  workdir = pathlib.Path(workdir).absolute()
   checkpoints_dir = workdir / "checkpoints"
-  if not resume and checkpoints_dir.is_dir() and any(checkpoints_dir.iterdir()):
+  if not resume and checkpoints_dir.is_dir() and any(p.name.isdigit() for p in checkpoints_dir.iterdir()):
     raise FileExistsError(f"{workdir} already holds checkpoints; pass --resume to continue, or a new --workdir")
   workdir.mkdir(parents=True, exist_ok=True)
 
