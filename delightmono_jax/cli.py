@@ -1,13 +1,19 @@
 """`delightmono <command>`: one entry point, subcommands implemented in the modules that own them.
 
 Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only
-when their command runs, so ``delightmono --help`` stays fast.
+when their command runs, so ``delightmono --help`` stays fast. A user's mistake (``ValueError``, which
+``errors.UserError`` is, an ``OSError`` such as a missing or unwritable file, or ``errors.TrainingFailed``) ends the
+command with one line ``delightmono COMMAND: error: MESSAGE`` and exit code 2; anything else is a bug and keeps its
+traceback, as every error does with ``--debug``.
 """
 import argparse
 import importlib
 import sys
 
 import delightmono_jax
+from delightmono_jax.errors import TrainingFailed
+
+USER_ERRORS = (ValueError, OSError, TrainingFailed)
 
 COMMANDS = {
     "synth": ("delightmono_jax.data.synthetic.cli", "render the built-in synthetic endoscope dataset"),
@@ -24,6 +30,7 @@ def _parser() -> argparse.ArgumentParser:
       prog="delightmono",
       description="DeLightMono-JAX: self-supervised endoscopic depth with illumination decoupling.")
   parser.add_argument("--version", action="version", version=f"%(prog)s {delightmono_jax.__version__}")
+  parser.add_argument("--debug", action="store_true", help="print the traceback of every error")
   sub = parser.add_subparsers(dest="command", metavar="COMMAND")
   for name, (module, help_text) in COMMANDS.items():
     sub.add_parser(name, help=help_text, add_help=False)
@@ -47,15 +54,28 @@ def _enable_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def one_line(error: BaseException) -> str:
+  return " ".join(str(error).split()) or type(error).__name__
+
+
 def main(argv=None) -> int:
   argv = list(sys.argv[1:] if argv is None else argv)
+  debug = "--debug" in argv[:1]
+  argv = argv[debug:]
   if argv and argv[0] in COMMANDS:
     name = argv[0]
     _enable_compilation_cache()
     module = importlib.import_module(COMMANDS[name][0])
     parser = argparse.ArgumentParser(prog=f"delightmono {name}", description=COMMANDS[name][1])
     module.add_arguments(parser)
-    return module.run(parser.parse_args(argv[1:])) or 0
+    args = parser.parse_args(argv[1:])
+    try:
+      return module.run(args) or 0
+    except USER_ERRORS as error:
+      if debug:
+        raise
+      print(f"delightmono {name}: error: {one_line(error)}", file=sys.stderr)
+      return 2
   parser = _parser()
   args = parser.parse_args(argv)
   parser.print_help()

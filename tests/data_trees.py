@@ -104,7 +104,7 @@ def make_hamlyn_raw(root, sequences=(1, 14), frames=4, height=32, width=720):
       depth = np.tile(np.arange(width, dtype=np.uint16), (height, 1))
       os.makedirs(os.path.join(d, "depth01"), exist_ok=True)
       cv2.imwrite(os.path.join(d, "depth01", f"{n:010d}.png"), depth)
-    np.savetxt(os.path.join(d, "intrinsics.txt"), [[400.0, 0, 360.0], [0, 400.0, 16.0], [0, 0, 1]])
+    np.savetxt(os.path.join(d, "intrinsics.txt"), [[400.0, 0, width / 2], [0, 400.0, height / 2], [0, 0, 1]])
   return root
 
 

@@ -35,7 +35,7 @@ def test_prepare_scared_with_given_splits_checks_their_lines(tmp_path):
   splits.write_split(os.path.join(given, "train_files.txt"), [("dataset2/keyframe1", 2, "l"),
                                                              ("dataset2/keyframe1", 9, "l")])
   with pytest.raises(FileNotFoundError, match=r"train_files.txt:2: frame 9"):
-    cli.main(["prepare", "scared", "--raw", raw, "--out", out, "--splits", given])
+    cli.main(["--debug", "prepare", "scared", "--raw", raw, "--out", out, "--splits", given])
   assert cli.main(["prepare", "scared", "--raw", raw, "--out", out, "--splits", given, "--skip-bad"]) == 0
   assert [s.frame for s in splits.read_split(splits.split_path(out, "train"))] == [2]
 

@@ -162,13 +162,13 @@ def test_a_workdir_of_another_model_config_is_refused_clearly(trained, tmp_path)
   shutil.copytree(workdir, edited)
   (edited / "config.json").write_text(json.dumps(config_lib.to_dict(other)))
   with pytest.raises(CheckpointMismatchError, match=r"config.json describes another model .*reflectance_channels"):
-    cli.main(["evaluate", "--checkpoint", str(edited), "--data", str(root), "--out", str(tmp_path / "r1")])
+    cli.main(["--debug", "evaluate", "--checkpoint", str(edited), "--data", str(root), "--out", str(tmp_path / "r1")])
   # a checkpoint whose arrays do not fit the model its config describes
   mismatched = Checkpoints(tmp_path / "mismatched")
   mismatched.save(result.state, other, 0, {})
   mismatched.wait()
   mismatched.close()
   with pytest.raises(ValueError, match=r"reflectance.* has shape .*another model config"):
-    cli.main(["evaluate", "--checkpoint", str(tmp_path / "mismatched"), "--data", str(root), "--out",
+    cli.main(["--debug", "evaluate", "--checkpoint", str(tmp_path / "mismatched"), "--data", str(root), "--out",
               str(tmp_path / "r2")])
   assert not list(tmp_path.glob("r[12]*"))

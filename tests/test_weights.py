@@ -206,9 +206,9 @@ def test_import_weights_cli_writes_groups_training_can_start_from(tmp_path):
   for group in groups:   # same tree and shapes as a freshly initialised network
     assert jax.tree.map(np.shape, groups[group]) == jax.tree.map(np.shape, init[group])
   with pytest.raises(ValueError, match="neither --encoder nor --monodepth2-dir"):
-    cli.main(["import-weights", "--out", str(tmp_path / "other")])
+    cli.main(["--debug", "import-weights", "--out", str(tmp_path / "other")])
   with pytest.raises(ValueError, match="already exists"):
-    cli.main(["import-weights", "--encoder", str(tmp_path / "resnet18.npz"), "--out", str(out)])
+    cli.main(["--debug", "import-weights", "--encoder", str(tmp_path / "resnet18.npz"), "--out", str(out)])
 
 
 # ------------------------------------------------------------------------------------- torch references

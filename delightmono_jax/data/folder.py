@@ -11,7 +11,7 @@ import os
 import cv2
 import numpy as np
 
-from delightmono_jax.data import image_io
+from delightmono_jax.data import image_io, intrinsics
 from delightmono_jax.data import splits
 from delightmono_jax.data.sequence import FrameSequenceDataset
 
@@ -80,7 +80,7 @@ class FolderDataset(FrameSequenceDataset):
   def reference_size(self, sequence):
     size = super().reference_size(sequence)
     mh, mw = self.measured_hw
-    if abs(size[1] / size[0] - mw / mh) > 0.01 * (mw / mh):
+    if not intrinsics.same_aspect(size, self.measured_hw):
       raise ValueError(f"{self.path!r}: frames are {size[0]}x{size[1]}, but intrinsics file "
                        f"{self.intrinsics_file!r} was measured at {mh}x{mw} (another aspect ratio: "
                        f"cropped frames need their own intrinsics)")

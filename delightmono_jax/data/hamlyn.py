@@ -34,8 +34,11 @@ class HamlynDataset(SplitDataset):
     x0, x1 = LONG_SEQUENCE_CROP_X
     return x0, 0, x1, height
 
+  def ground_truth_file(self, sample):
+    return self._file(sample.sequence, "depth", sample.side, sample.frame, ".png")
+
   def ground_truth_of(self, sample):
-    depth = image_io.read_depth_png(self._file(sample.sequence, "depth", sample.side, sample.frame, ".png"))
+    depth = image_io.read_depth_png(self.ground_truth_file(sample))
     box = self.crop_box(sample.sequence, *depth.shape)
     if box is not None:
       depth = depth[:, box[0]:box[2]]

@@ -1,6 +1,8 @@
 """Reading frames, depth maps and intrinsics files, with errors that name the file."""
 import json
+import math
 import os
+import zipfile
 
 import cv2
 import numpy as np
@@ -36,6 +38,30 @@ def read_depth_png(path: str, scale: float = 1.0) -> np.ndarray:
   if depth is None or depth.ndim != 2:
     raise ValueError(f"depth map {path!r} is not a single-channel image")
   return depth.astype(np.float32) / scale
+
+
+def read_npy(path: str, what: str = "array file") -> np.ndarray:
+  """A ``.npy`` file (no pickles); a missing or unreadable one raises naming it."""
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"{what} {path!r} does not exist")
+  try:
+    return np.load(path, allow_pickle=False)
+  except (OSError, ValueError, EOFError) as e:
+    raise ValueError(f"{what} {path!r} cannot be read as a .npy array ({e})") from e
+
+
+def read_npz(path: str, keys, what: str = "array file") -> dict:
+  """The arrays ``keys`` of a ``.npz`` file; a missing, unreadable or incomplete one raises naming it."""
+  if not os.path.isfile(path):
+    raise FileNotFoundError(f"{what} {path!r} does not exist")
+  try:
+    with np.load(path, allow_pickle=False) as data:
+      missing = [k for k in keys if k not in data.files]
+      if missing:
+        raise ValueError(f"{what} {path!r} has no key {missing[0]!r} (keys: {', '.join(data.files) or 'none'})")
+      return {k: data[k] for k in keys}
+  except (OSError, EOFError, zipfile.BadZipFile) as e:
+    raise ValueError(f"{what} {path!r} cannot be read as a .npz archive ({e})") from e
 
 
 def read_scene_points_z(path: str) -> np.ndarray:
@@ -80,12 +106,16 @@ def read_intrinsics_json(path: str):
     values = {k: float(data[k]) for k in _INTRINSICS_FIELDS}
   except (TypeError, ValueError) as e:
     raise ValueError(f"intrinsics file {path!r}: fields {_INTRINSICS_FIELDS} must be numbers, got {data}") from e
+  if not all(math.isfinite(values[k]) for k in ("width", "height")) or values["height"] <= 0 or values["width"] <= 0:
+    raise ValueError(f"intrinsics file {path!r}: width, height must be positive numbers, got {data}")
   height, width = int(values["height"]), int(values["width"])
-  if height <= 0 or width <= 0 or values["fx"] <= 0 or values["fy"] <= 0:
-    raise ValueError(f"intrinsics file {path!r}: fx, fy, width, height must be positive, got {data}")
   k = intrinsics.matrix(values["fx"], values["fy"], values["cx"], values["cy"])
   if data.get("normalized", True) is False:
     k = intrinsics.pixels_to_normalised(k, height, width)
+  problem = intrinsics.plausibility_problem(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), height,
+                                            width)
+  if problem:
+    raise ValueError(f"intrinsics file {path!r}: {problem}; got {data}")
   return k, (height, width)
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from delightmono_jax.data import image_io
 from delightmono_jax.data import intrinsics
 from delightmono_jax.data import splits
+from delightmono_jax.data.folder import IMAGE_EXTENSIONS
 
 _log = logging.getLogger(__name__)
 # AF-SfMLearner's test keyframes; the rest of the keyframes are split into train and val.
@@ -266,9 +267,23 @@ def prepare_hamlyn(raw: str, out: str, test_sequences=None, skip_bad: bool = Fal
 
 
 # --- A user's video -----------------------------------------------------------------------------------------
-def prepare_video(video: str, intrinsics_file: str, out: str, every: int = 1, skip_bad: bool = False) -> Report:
+def _clear_frame_folder(out: str, overwrite: bool) -> None:
+  """A non-empty ``out`` is refused, or with ``overwrite`` loses its images and intrinsics.json (nothing else), so
+  that old frames never mix with new ones."""
+  entries = sorted(os.listdir(out)) if os.path.isdir(out) else []
+  if entries and not overwrite:
+    raise FileExistsError(f"--out {out!r} is not empty ({len(entries)} entries, e.g. {entries[0]!r}); choose an empty "
+                          "folder, or pass --overwrite to replace its frames")
+  for name in entries:
+    if name.lower().endswith(IMAGE_EXTENSIONS) or name == "intrinsics.json":
+      os.remove(os.path.join(out, name))
+
+
+def prepare_video(video: str, intrinsics_file: str, out: str, every: int = 1, skip_bad: bool = False,
+                  overwrite: bool = False) -> Report:
   """Writes every ``every``-th frame as ``OUT/{k:06d}.png`` and the validated intrinsics as
-  ``OUT/intrinsics.json``; ``FolderDataset(OUT)`` reads the result."""
+  ``OUT/intrinsics.json``; ``FolderDataset(OUT)`` reads the result. The frames must have the aspect ratio the
+  intrinsics were measured at."""
   if every < 1:
     raise ValueError(f"--every must be >= 1, got {every}")
   k_norm, (height, width) = image_io.read_intrinsics_json(intrinsics_file)
@@ -277,6 +292,13 @@ def prepare_video(video: str, intrinsics_file: str, out: str, every: int = 1, sk
   capture = cv2.VideoCapture(video)
   if not capture.isOpened():
     raise ValueError(f"video {video!r} cannot be opened by OpenCV")
+  frame_hw = (int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)), int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)))
+  if min(frame_hw) > 0 and not intrinsics.same_aspect(frame_hw, (height, width)):
+    capture.release()
+    raise ValueError(f"video {video!r} has {frame_hw[0]}x{frame_hw[1]} frames, but intrinsics file "
+                     f"{intrinsics_file!r} was measured at {height}x{width} (another aspect ratio: cropped frames "
+                     "need their own intrinsics)")
+  _clear_frame_folder(out, overwrite)
   report = Report(sequences=1)
   os.makedirs(out, exist_ok=True)
   total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))

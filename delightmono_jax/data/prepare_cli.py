@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="intrinsics.json: normalised fx, fy, cx, cy and the width, height they were measured at")
   video.add_argument("--out", required=True)
   video.add_argument("--every", type=int, default=1, help="keep every N-th frame")
+  video.add_argument("--overwrite", action="store_true",
+                     help="replace the images and intrinsics.json of a non-empty --out (refused without)")
   for p in (scared, hamlyn, video):
     p.add_argument("--skip-bad", action="store_true",
                    help="skip unreadable or missing items (counted and reported) instead of stopping")
@@ -40,7 +42,7 @@ def run(args) -> int:
     tests = tuple(args.test_sequences.split(",")) if args.test_sequences else None
     report = prepare.prepare_hamlyn(args.raw, args.out, tests, args.skip_bad)
   else:
-    report = prepare.prepare_video(args.video, args.intrinsics, args.out, args.every, args.skip_bad)
+    report = prepare.prepare_video(args.video, args.intrinsics, args.out, args.every, args.skip_bad, args.overwrite)
   print(f"prepare {args.source}: {report.summary()} -> {args.out}")
   for message in report.skipped:
     print(f"  skipped: {message}")

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from delightmono_jax.data import intrinsics
+from delightmono_jax.data import image_io, intrinsics
 from delightmono_jax.data import splits
 from delightmono_jax.data.sequence import SplitDataset
 
@@ -37,17 +37,20 @@ class ScaredDataset(SplitDataset):
   def camera(self, sequence):
     return SCARED_K
 
+  def ground_truth_file(self, sample):
+    return gt_depths_path(self.root, self.split)
+
   def ground_truth_of(self, sample):
-    path = gt_depths_path(self.root, self.split)
+    path = self.ground_truth_file(sample)
     if not os.path.isfile(path):
       return {}
     if self._gt is None:
-      with np.load(path) as data:
-        if "data" not in data:
-          raise ValueError(f"ground-truth file {path!r} has no key 'data' (keys: {list(data.keys())})")
-        self._gt = data["data"]
-      lines = max(s.position for s in self.samples) + 1
-      if len(self._gt) < lines:
-        raise ValueError(f"ground-truth file {path!r} holds {len(self._gt)} depth maps, but split file "
-                         f"{self.split_file!r} lists at least {lines} samples (one map per line, in order)")
+      gt = image_io.read_npz(path, ("data",), "ground-truth file")["data"]
+      if gt.ndim != 3:
+        raise ValueError(f"ground-truth file {path!r}: 'data' has shape {gt.shape}, expected [N, H, W] (one depth "
+                         "map per split line)")
+      if len(gt) != self.listed:
+        raise ValueError(f"ground-truth file {path!r} holds {len(gt)} depth maps, but split file "
+                         f"{self.split_file!r} lists {self.listed} samples (one map per line, in order)")
+      self._gt = gt
     return {"depth_gt": np.asarray(self._gt[sample.position], np.float32)}

@@ -65,8 +65,13 @@ class FrameSequenceDataset:
     return None
 
   def ground_truth_of(self, sample: Sample) -> dict:
-    """Native-resolution ground truth of a sample (before crop/resize/flip; ``depth_gt`` is kept as is)."""
+    """Native-resolution ground truth of a sample (before resize/flip; ``depth_gt`` is kept as is, cropped like
+    the frames)."""
     return {}
+
+  def ground_truth_file(self, sample: Sample) -> str:
+    """Where the sample's ground-truth depth is read from (for messages)."""
+    return "(no ground truth)"
 
   def read_frame(self, sequence: str, frame: int, side: str, where: str) -> np.ndarray:
     return image_io.read_rgb(self.frame_path(sequence, frame, side), where)
@@ -100,11 +105,12 @@ class FrameSequenceDataset:
       x0, y0, x1, y1 = box
       frames = frames[:, y0:y1, x0:x1]
       k = intrinsics.crop_intrinsics(k, x0, y0)
-    k = intrinsics.resize_intrinsics(k, frames.shape[1:3], (self.height, self.width))
+    cropped_hw = frames.shape[1:3]
+    k = intrinsics.resize_intrinsics(k, cropped_hw, (self.height, self.width))
     frames = np.stack([image_io.resize(f, self.height, self.width) for f in frames])
     item = {"K": k, "index": np.int64(index)}
     if self.ground_truth:
-      item.update(self._ground_truth(s))
+      item.update(self._ground_truth(s, cropped_hw))
     draw = augment_lib.draw(rng) if rng is not None else None
     if draw is not None and draw.flip:
       frames = augment_lib.flip_horizontal(frames, 2)
@@ -145,8 +151,12 @@ class FrameSequenceDataset:
       frames.append(frame)
     return np.stack(frames)
 
-  def _ground_truth(self, s: Sample) -> dict:
+  def _ground_truth(self, s: Sample, frame_hw) -> dict:
     gt = dict(self.ground_truth_of(s))
+    if "depth_gt" in gt and np.shape(gt["depth_gt"]) != tuple(frame_hw):
+      raise ValueError(f"{s.where()}: ground-truth depth in {self.ground_truth_file(s)!r} is "
+                       f"{'x'.join(map(str, np.shape(gt['depth_gt'])))} (HxW), but the frames of sequence "
+                       f"{s.sequence!r} are {frame_hw[0]}x{frame_hw[1]}")
     for key, channels in (("albedo_gt", 3), ("illumination_gt", 1)):
       if key in gt:
         value = image_io.resize(np.asarray(gt[key], np.float32), self.height, self.width)
@@ -162,8 +172,9 @@ class SplitDataset(FrameSequenceDataset):
     self.root, self.split = root, split
     self.split_file = splits.split_path(root, split)
     self._cameras = {}
-    super().__init__(splits.read_split(self.split_file), height, width, frame_offsets, augment, ground_truth,
-                     skip_bad)
+    samples = splits.read_split(self.split_file)
+    self.listed = len(samples)      # the split's lines, before any skip
+    super().__init__(samples, height, width, frame_offsets, augment, ground_truth, skip_bad)
 
   def intrinsics_json(self, sequence: str):
     """``root/sequence/intrinsics.json`` -> (normalised K, (height, width)), read once."""

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from delightmono_jax.data import splits
+from delightmono_jax.data import image_io, splits
 from delightmono_jax.data.sequence import SplitDataset
 
 
@@ -26,17 +26,17 @@ class SyntheticDataset(SplitDataset):
   def reference_size(self, sequence):
     return self.intrinsics_json(sequence)[1]
 
+  def ground_truth_file(self, sample):
+    return self._file(sample.sequence, "depth", sample.frame, ".npy")
+
   def ground_truth_of(self, sample):
     seq, n = sample.sequence, sample.frame
-    depth_path = self._file(seq, "depth", n, ".npy")
-    if not os.path.isfile(depth_path):
-      raise FileNotFoundError(f"{sample.where()}: ground-truth depth {depth_path!r} does not exist")
-    gt = {"depth_gt": np.load(depth_path).astype(np.float32)}
+    gt = {"depth_gt": image_io.read_npy(self.ground_truth_file(sample), "ground-truth depth").astype(np.float32)}
     maps_path = self._file(seq, "maps", n, ".npz")
     if os.path.isfile(maps_path):
-      with np.load(maps_path) as maps:
-        gt["albedo_gt"] = maps["albedo"].astype(np.float32)
-        gt["illumination_gt"] = maps["illumination"].astype(np.float32)
+      maps = image_io.read_npz(maps_path, ("albedo", "illumination"), "ground-truth maps")
+      gt["albedo_gt"] = maps["albedo"].astype(np.float32)
+      gt["illumination_gt"] = maps["illumination"].astype(np.float32)
     poses_path = os.path.join(self.root, seq, "poses.npy")
     if os.path.isfile(poses_path):
       poses = np.load(poses_path, mmap_mode="r")

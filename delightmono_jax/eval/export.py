@@ -17,7 +17,7 @@ import io
 import json
 import os
 import pathlib
-import tempfile
+import secrets
 
 import cv2
 import numpy as np
@@ -117,10 +117,12 @@ def write_image(path, image) -> None:
 
 
 def _atomic_write_text(path, text: str) -> None:
+  """Through a temporary sibling renamed over ``path``, created with the umask's permissions like any output
+  (``tempfile.mkstemp`` would leave it readable by its owner only)."""
   path = pathlib.Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
-  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-  with os.fdopen(fd, "w") as f:
+  tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}"
+  with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), "w") as f:
     f.write(text)
   os.replace(tmp, path)
 

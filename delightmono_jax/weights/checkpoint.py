@@ -5,6 +5,8 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from delightmono_jax.errors import first_line
+
 
 def check_new_directory(directory) -> pathlib.Path:
   """-> the absolute path; raises ValueError if something is already there (checkpoints are never overwritten)."""
@@ -27,4 +29,8 @@ def load_variables(directory) -> dict:
   path = pathlib.Path(directory).resolve()
   if not path.is_dir():
     raise FileNotFoundError(f"checkpoint directory {str(path)!r} does not exist")
-  return jax.tree.map(np.asarray, ocp.StandardCheckpointer().restore(path))
+  try:
+    return jax.tree.map(np.asarray, ocp.StandardCheckpointer().restore(path))
+  except Exception as e:  # whatever orbax raises for a folder that is not one of its checkpoints, or a damaged one
+    raise ValueError(f"{str(path)!r} is not a readable `delightmono import-weights` checkpoint "
+                     f"({first_line(e)})") from e

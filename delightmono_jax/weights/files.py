@@ -1,7 +1,10 @@
 """Reading torch-named state dicts from disk: .npz, .safetensors, and .pth/.pt if torch is installed."""
 import pathlib
+import pickle
 
 import numpy as np
+
+from delightmono_jax.errors import first_line
 
 TORCH_SUFFIXES = (".pth", ".pt")
 SUFFIXES = (".npz", ".safetensors") + TORCH_SUFFIXES
@@ -14,15 +17,18 @@ def load_state_dict(path) -> dict[str, np.ndarray]:
   if not file.is_file():
     raise FileNotFoundError(f"weights file {str(file)!r} does not exist")
   suffix = file.suffix.lower()
-  if suffix == ".npz":
-    with np.load(file, allow_pickle=False) as data:
-      return {k: data[k] for k in data.files}
-  if suffix == ".safetensors":
-    from safetensors.numpy import load_file
-    return load_file(str(file))
+  if suffix not in SUFFIXES:
+    raise ValueError(f"weights file {str(file)!r}: got suffix {suffix!r}, expected one of {', '.join(SUFFIXES)}")
   if suffix in TORCH_SUFFIXES:
     return _load_torch(file)
-  raise ValueError(f"weights file {str(file)!r}: got suffix {suffix!r}, expected one of {', '.join(SUFFIXES)}")
+  try:
+    if suffix == ".npz":
+      with np.load(file, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+    from safetensors.numpy import load_file
+    return load_file(str(file))
+  except Exception as e:  # numpy and safetensors raise many types for a damaged file
+    raise ValueError(f"weights file {str(file)!r} is not a readable {suffix} file ({first_line(e)})") from e
 
 
 def _load_torch(file: pathlib.Path) -> dict[str, np.ndarray]:
@@ -31,7 +37,13 @@ def _load_torch(file: pathlib.Path) -> dict[str, np.ndarray]:
   except ImportError:
     raise ValueError(f"weights file {str(file)!r}: reading a torch file needs torch installed; or convert it to "
                      ".safetensors or .npz first") from None
-  data = torch.load(file, map_location="cpu", weights_only=True)
+  try:
+    data = torch.load(file, map_location="cpu", weights_only=True)
+  except pickle.UnpicklingError as e:  # weights_only refuses any pickled object that is not a tensor or a container
+    raise ValueError(f"weights file {str(file)!r} holds pickled objects other than tensors, which are never loaded "
+                     "(only plain state dicts are)") from e
+  except (RuntimeError, OSError, EOFError) as e:
+    raise ValueError(f"weights file {str(file)!r} is not a readable torch file ({first_line(e)})") from e
   if not isinstance(data, dict):
     raise ValueError(f"weights file {str(file)!r}: got a {type(data).__name__}, expected a state dict")
   return {k: v.detach().float().numpy() if v.is_floating_point() else v.numpy()

@@ -1,6 +1,5 @@
 """`delightmono synth`: render the built-in synthetic endoscope dataset."""
 import argparse
-import sys
 
 from delightmono_jax.data.synthetic import presets, writer
 
@@ -29,11 +28,7 @@ def overrides_from_args(args) -> dict:
 
 
 def run(args) -> int:
-  try:
-    out = writer.render_dataset(args.out, args.preset, seed=args.seed, overwrite=args.overwrite, progress=True, reuse=False,
-                                **overrides_from_args(args))
-  except (ValueError, FileExistsError) as error:
-    print(f"delightmono synth: {error}", file=sys.stderr)
-    return 2
+  out = writer.render_dataset(args.out, args.preset, seed=args.seed, overwrite=args.overwrite, progress=True, reuse=False,
+                              **overrides_from_args(args))
   print(out)
   return 0
