@@ -65,7 +65,8 @@ def main():
   args = parser.parse_args()
 
   cfg = config.Config()
-  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, height=args.height, width=args.width))
+  cfg = config.resolve(dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, height=args.height,
+                                                                         width=args.width)))
   networks = models.build_networks(cfg.model)
   variables = jax.device_put(models.init_variables(networks, jax.random.key(0), args.height, args.width))
   apply = inference.inference_fn(networks, cfg.model, cfg.loss.center_range)

@@ -2,16 +2,22 @@
 
 A config file in ``configs/`` defines ``get_config() -> Config``. Every field can be overridden from the command
 line with dotted ``key=value`` pairs (``loss.beta=0.3``, ``model.dtype=bfloat16``, ``data.height=128``), parsed as
-Python literals where possible. The model section is fingerprinted so that a checkpoint is never resumed under a
-different model.
+Python literals where possible. ``load_config`` checks every field (``validate``: types, ranges, choices) and
+fills the defaults that depend on the dataset (``resolve``), so a mistake fails before anything runs and the
+resolved config is what runs, is printed and is saved. The model section is fingerprinted so that a checkpoint is
+never resumed under a different model.
 """
 import ast
 import dataclasses
 import hashlib
 import importlib.util
 import json
+import math
 import pathlib
+import re
 from typing import Any
+
+from delightmono_jax.errors import UserError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -22,7 +28,7 @@ class ModelConfig:
   scales: tuple[int, ...] = (0, 1, 2, 3)
   pose_scale: float = 0.01            # Monodepth2; AF-SfMLearner uses 0.001
   min_depth: float = 0.1              # disparity range of the sigmoid head (DESIGN.md section 2)
-  max_depth: float = 100.0
+  max_depth: float = 0.0              # 0: the protocol's model_max_depth (150 SCARED/Hamlyn, 100 synthetic)
   reflectance_channels: int = 64      # RetinexNet's decomposition net width
   reflectance_layers: int = 5
   dtype: str = "float32"              # compute dtype; "bfloat16" keeps f32 params and BatchNorm statistics
@@ -75,7 +81,7 @@ class DataConfig:
   augment: bool = True
   num_workers: int = 0
   prefetch: int = 2
-  protocol: str = "synthetic"         # evaluation protocol preset
+  protocol: str = ""                  # evaluation protocol preset; "": the dataset's (eval.protocols.protocol_for)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,17 +110,40 @@ class Config:
   train: TrainConfig = TrainConfig()
 
 
+SECTIONS = (Config, ModelConfig, LossConfig, OptimConfig, DataConfig, TrainConfig)
+
+
 def load_config(path: str, overrides=()) -> Config:
-  """Imports ``get_config()`` from a config file and applies ``key=value`` overrides."""
+  """Imports ``get_config()`` from a config file, applies ``key=value`` overrides, validates and resolves."""
   file = pathlib.Path(path)
   if not file.is_file():
     raise FileNotFoundError(f"config file {path!r} does not exist")
   spec = importlib.util.spec_from_file_location(f"delightmono_config_{file.stem}", file)
   module = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(module)
-  if not hasattr(module, "get_config"):
-    raise ValueError(f"config file {path!r} defines no get_config()")
-  return apply_overrides(module.get_config(), overrides)
+  try:
+    spec.loader.exec_module(module)
+    if not hasattr(module, "get_config"):
+      raise UserError(f"config file {path!r} defines no get_config()")
+    cfg = module.get_config()
+  except UserError:
+    raise
+  except SyntaxError as error:
+    raise UserError(f"config file {path!r}, line {error.lineno}: {error.msg}") from error
+  except Exception as error:  # the config file is the user's code: name what it did wrong, not our traceback
+    raise UserError(f"config file {path!r}: {_explain_config_error(error)}") from error
+  if not isinstance(cfg, Config):
+    raise UserError(f"config file {path!r}: get_config() returned a {type(cfg).__name__}, expected a config.Config")
+  return resolve(apply_overrides(cfg, overrides))
+
+
+def _explain_config_error(error: Exception) -> str:
+  """A dataclass's TypeError for an unknown field -> which section lacks it and its fields."""
+  match = re.search(r"(\w+)\.__init__\(\) got an unexpected keyword argument '(\w+)'", str(error))
+  sections = {cls.__name__: cls for cls in SECTIONS}
+  if match and match.group(1) in sections:
+    fields = sorted(f.name for f in dataclasses.fields(sections[match.group(1)]))
+    return f"{match.group(1)} has no field {match.group(2)!r} (fields: {', '.join(fields)})"
+  return f"{type(error).__name__}: {error}"
 
 
 def _parse_value(text: str) -> Any:
@@ -129,7 +158,7 @@ def _coerce(value: Any, current: Any, key: str) -> Any:
     if isinstance(value, str) and value.lower() in ("true", "false"):
       return value.lower() == "true"
     if not isinstance(value, bool):
-      raise ValueError(f"override {key}: expected true/false, got {value!r}")
+      raise UserError(f"override {key}: expected true/false, got {value!r}")
     return value
   if isinstance(current, float) and isinstance(value, int):
     return float(value)
@@ -138,7 +167,7 @@ def _coerce(value: Any, current: Any, key: str) -> Any:
   if isinstance(current, str):
     return str(value)
   if type(value) is not type(current):
-    raise ValueError(f"override {key}: expected {type(current).__name__}, got {value!r}")
+    raise UserError(f"override {key}: expected {type(current).__name__}, got {value!r}")
   return value
 
 
@@ -146,7 +175,7 @@ def apply_overrides(cfg, overrides):
   """``overrides``: iterable of ``"section.field=value"`` strings."""
   for item in overrides:
     if "=" not in item:
-      raise ValueError(f"override {item!r} is not of the form key=value")
+      raise UserError(f"override {item!r} is not of the form key=value")
     key, text = item.split("=", 1)
     cfg = _replace_path(cfg, key.split("."), _parse_value(text), key)
   return cfg
@@ -155,15 +184,15 @@ def apply_overrides(cfg, overrides):
 def _replace_path(node, path, value, key):
   names = {f.name for f in dataclasses.fields(node)}
   if path[0] not in names:
-    raise ValueError(f"override {key}: {type(node).__name__} has no field {path[0]!r} "
+    raise UserError(f"override {key}: {type(node).__name__} has no field {path[0]!r} "
                      f"(fields: {', '.join(sorted(names))})")
   current = getattr(node, path[0])
   if len(path) == 1:
     if dataclasses.is_dataclass(current):
-      raise ValueError(f"override {key}: {path[0]!r} is a section, name one of its fields")
+      raise UserError(f"override {key}: {path[0]!r} is a section, name one of its fields")
     return dataclasses.replace(node, **{path[0]: _coerce(value, current, key)})
   if not dataclasses.is_dataclass(current):
-    raise ValueError(f"override {key}: {path[0]!r} is not a section")
+    raise UserError(f"override {key}: {path[0]!r} is not a section")
   return dataclasses.replace(node, **{path[0]: _replace_path(current, path[1:], value, key)})
 
 
@@ -188,6 +217,138 @@ def from_dict(data: dict) -> Config:
 
 
 def model_fingerprint(cfg: Config) -> str:
-  """A hash of everything that changes the shapes or meaning of the saved variables."""
-  text = json.dumps(dataclasses.asdict(cfg.model), sort_keys=True)
+  """A hash of everything that changes the shapes or meaning of the saved variables (of the resolved config, so
+  that a default and the value it resolves to are the same model)."""
+  text = json.dumps(dataclasses.asdict(resolve(cfg).model), sort_keys=True)
   return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# --- validation -----------------------------------------------------------------------------------------------
+def _at_least(low):
+  return lambda v: v >= low, f">= {low}"
+
+
+def _between(low, high):
+  return lambda v: low <= v <= high, f"in [{low}, {high}]"
+
+
+def _one_of(choices):
+  return lambda v: v in choices, f"one of {', '.join(map(repr, choices))}"
+
+
+def _multiple_of_32():
+  return lambda v: v > 0 and v % 32 == 0, "a positive multiple of 32 (the encoder downsamples 5 times)"
+
+
+def _rules() -> dict:
+  """``section.field`` -> (check, what is allowed); a field without a rule: ints >= 0, floats finite."""
+  from delightmono_jax.data.datasets import KINDS
+  from delightmono_jax.data.synthetic.presets import PRESETS
+  from delightmono_jax.eval import protocols
+  from delightmono_jax.models.layers import DTYPES
+  from delightmono_jax.models.resnet import ARCHITECTURES
+  layers = _one_of(tuple(sorted(ARCHITECTURES)))
+  weights = {f"loss.{f.name}": _at_least(0.0) for f in dataclasses.fields(LossConfig) if f.name.startswith("w_")}
+  return {
+      "name": (lambda v: bool(v.strip()), "a non-empty name"),
+      "model.depth_layers": layers, "model.pose_layers": layers, "model.illumination_layers": layers,
+      "model.scales": (lambda v: len(v) > 0 and len(set(v)) == len(v) and 0 in v and all(0 <= s <= 4 for s in v),
+                       "distinct scales in 0..4, including 0"),
+      "model.pose_scale": (lambda v: v > 0, "> 0"),
+      "model.min_depth": (lambda v: v > 0, "> 0"),
+      "model.max_depth": (lambda v: v >= 0, "0 (the protocol's) or > model.min_depth"),
+      "model.reflectance_channels": _at_least(1), "model.reflectance_layers": _at_least(1),
+      "model.dtype": _one_of(tuple(DTYPES)),
+      **weights,
+      "loss.ssim_weight": _between(0.0, 1.0),
+      "loss.beta": _at_least(0.0),
+      "loss.attenuation_sign": _one_of((-1.0, 1.0)),
+      "loss.center_range": _at_least(1.0),
+      "loss.ratio_hi": _between(0.0, 100.0), "loss.ratio_lo": _between(0.0, 100.0),
+      "loss.ratio_eps": (lambda v: v > 0, "> 0"),
+      "optim.learning_rate": (lambda v: v > 0, "> 0"),
+      "optim.b1": (lambda v: 0 <= v < 1, "in [0, 1)"), "optim.b2": (lambda v: 0 <= v < 1, "in [0, 1)"),
+      "optim.decay_factor": (lambda v: 0 < v <= 1, "in (0, 1]"),
+      "optim.decay_every_epochs": _at_least(1), "optim.grad_clip_norm": _at_least(0.0),
+      "data.dataset": _one_of(tuple(KINDS)),
+      "data.synthetic_preset": _one_of(tuple(sorted(PRESETS))),
+      "data.height": _multiple_of_32(), "data.width": _multiple_of_32(),
+      "data.frame_offsets": (lambda v: len(set(v)) == len(v) >= 2 and 0 in v,
+                             "distinct offsets including 0 (the target) and at least one source frame"),
+      "data.prefetch": _at_least(1),
+      "data.protocol": _one_of(("", *protocols.PRESETS)),
+      "train.batch_size": _at_least(1), "train.epochs": _at_least(1), "train.log_every": _at_least(1),
+      "train.keep_checkpoints": _at_least(1),
+  }
+
+
+def _type_problem(value, annotation) -> str | None:
+  if annotation is bool:
+    return None if isinstance(value, bool) else "true or false"
+  if annotation is int:
+    return None if isinstance(value, int) and not isinstance(value, bool) else "an integer"
+  if annotation is float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return None if ok else "a finite number"
+  if annotation is str:
+    return None if isinstance(value, str) else "a string"
+  ok = isinstance(value, (tuple, list)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+  return None if ok else "a tuple of integers"
+
+
+def _leaves(node, prefix=""):
+  for f in dataclasses.fields(node):
+    value = getattr(node, f.name)
+    if dataclasses.is_dataclass(value):
+      yield from _leaves(value, f"{prefix}{f.name}.")
+    else:
+      yield f"{prefix}{f.name}", value, f.type
+
+
+def validate(cfg: Config) -> None:
+  """Raises UserError naming every field whose value is of the wrong type or outside what is allowed."""
+  rules, problems = _rules(), []
+  for key, value, annotation in _leaves(cfg):
+    problem = _type_problem(value, annotation)
+    if problem is None and key in rules:
+      check, allowed = rules[key]
+      problem = None if check(value) else allowed
+    elif problem is None and annotation is int and value < 0:
+      problem = ">= 0"
+    if problem:
+      problems.append(f"{key}={value!r} (expected {problem})")
+  if not problems and cfg.loss.ratio_lo >= cfg.loss.ratio_hi:
+    problems.append(f"loss.ratio_lo={cfg.loss.ratio_lo!r} (expected < loss.ratio_hi={cfg.loss.ratio_hi!r})")
+  if not problems and cfg.model.max_depth and cfg.model.max_depth <= cfg.model.min_depth:
+    problems.append(f"model.max_depth={cfg.model.max_depth!r} (expected 0 or > model.min_depth="
+                    f"{cfg.model.min_depth!r})")
+  if problems:
+    raise UserError(f"config {cfg.name!r}: {'; '.join(problems)}")
+
+
+def _normalised(node):
+  """Lists as tuples and integers of float fields as floats, so that equal configs print and hash the same."""
+  values = {}
+  for f in dataclasses.fields(node):
+    value = getattr(node, f.name)
+    if dataclasses.is_dataclass(value):
+      value = _normalised(value)
+    elif f.type is float:
+      value = float(value)
+    elif isinstance(value, list):
+      value = tuple(value)
+    values[f.name] = value
+  return dataclasses.replace(node, **values)
+
+
+def resolve(cfg: Config) -> Config:
+  """Validates ``cfg`` and fills the defaults that depend on the dataset: ``data.protocol`` (""), then
+  ``model.max_depth`` (0: the protocol's ``model_max_depth``). Resolving a resolved config changes nothing."""
+  from delightmono_jax.eval import protocols
+  validate(cfg)
+  cfg = _normalised(cfg)
+  protocol = protocols.protocol_for(cfg.data.dataset, cfg.data.protocol)
+  model = cfg.model if cfg.model.max_depth else dataclasses.replace(cfg.model, max_depth=protocol.model_max_depth)
+  cfg = dataclasses.replace(cfg, model=model, data=dataclasses.replace(cfg.data, protocol=protocol.name))
+  validate(cfg)
+  return cfg

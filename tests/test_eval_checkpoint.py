@@ -75,7 +75,7 @@ def test_restore_returns_the_trained_variables_on_the_default_device_without_war
     warnings.simplefilter("always")
     cfg, variables = restore_for_inference(workdir)
   assert not [w for w in caught if "Sharding info" in str(w.message)]
-  assert cfg == small_config() and sorted(variables) == sorted(models.GROUPS)
+  assert cfg == config_lib.resolve(small_config()) and sorted(variables) == sorted(models.GROUPS)
   trained_vars = jax.device_get({g: {"params": result.state.params[g],
                                      **({"batch_stats": result.state.batch_stats[g]}
                                         if g in result.state.batch_stats else {})} for g in result.state.params})

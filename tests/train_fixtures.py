@@ -13,9 +13,9 @@ H, W = 32, 32
 
 def tiny_config(**loss_overrides) -> config_lib.Config:
   cfg = config_lib.Config()
-  return dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, **loss_overrides),
-                             data=dataclasses.replace(cfg.data, height=H, width=W),
-                             train=dataclasses.replace(cfg.train, batch_size=4))
+  return config_lib.resolve(dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, **loss_overrides),
+                                                data=dataclasses.replace(cfg.data, height=H, width=W),
+                                                train=dataclasses.replace(cfg.train, batch_size=4)))
 
 
 def random_batch(batch_size=4, seed=0) -> dict:

@@ -8,22 +8,24 @@ synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (e
 snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM trajectories under PREFIX_trajectories/.
 """
 import argparse
+import sys
 
 import numpy as np
 
 from delightmono_jax.data import build_dataset, pipeline
 from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified, trajectories
 
-DEFAULT_PROTOCOL = {"scared": "scared_af", "hamlyn": "hamlyn_endodac", "synthetic": "synthetic"}
+GROUND_TRUTH_DATASETS = ("hamlyn", "scared", "synthetic")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--checkpoint", required=True, help="training workdir or checkpoint directory")
   parser.add_argument("--data", required=True, help="dataset root")
   parser.add_argument("--split", default="test", help="split name: DATA/splits/{split}_files.txt")
-  parser.add_argument("--dataset", choices=sorted(DEFAULT_PROTOCOL), help="default: the checkpoint config's")
+  parser.add_argument("--dataset", choices=GROUND_TRUTH_DATASETS, help="default: the checkpoint config's")
   parser.add_argument("--protocol", choices=sorted(protocols.PRESETS),
-                      help="default: scared_af / hamlyn_endodac / synthetic by dataset")
+                      help="default: the checkpoint's data.protocol on its own dataset, else the dataset's "
+                           "(scared_af / hamlyn_endodac / synthetic)")
   parser.add_argument("--scaling", choices=protocols.SCALINGS, help="override the protocol's scaling")
   parser.add_argument("--scale-scope", choices=protocols.SCALE_SCOPES, help="override the protocol's scale scope")
   parser.add_argument("--pose", action=argparse.BooleanOptionalAction, default=None,
@@ -32,9 +34,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--out", help="FILE_PREFIX for FILE_PREFIX.json and FILE_PREFIX.csv")
 
 
-def choose_protocol(args, dataset_kind: str) -> protocols.Protocol:
+def choose_protocol(args, cfg, dataset_kind: str) -> protocols.Protocol:
+  """``--protocol``, else the one the model was trained and validated with when it is scored on its own dataset,
+  else the dataset's."""
   overrides = {k: v for k, v in (("scaling", args.scaling), ("scale_scope", args.scale_scope)) if v}
-  return protocols.get_protocol(args.protocol or DEFAULT_PROTOCOL[dataset_kind], **overrides)
+  trained_with = cfg.data.protocol if dataset_kind == cfg.data.dataset else ""
+  return protocols.protocol_for(dataset_kind, args.protocol or trained_with, **overrides)
 
 
 def collect(dataset, predictor: inference.InferenceFn, batch_size: int) -> dict:
@@ -66,11 +71,16 @@ def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: infere
   """The run behind ``run`` with the model given (tests inject one); returns the report it prints and saves.
   Without ``pose_predictor`` the pose is scored only if ``--pose`` asks for it (then it is an error)."""
   kind = args.dataset or cfg.data.dataset
-  if kind not in DEFAULT_PROTOCOL:
-    raise ValueError(f"--dataset {kind!r}: evaluation needs ground truth; expected one of {sorted(DEFAULT_PROTOCOL)}")
-  protocol = choose_protocol(args, kind)
+  if kind not in GROUND_TRUTH_DATASETS:
+    raise ValueError(f"--dataset {kind!r}: evaluation needs ground truth; expected one of {GROUND_TRUTH_DATASETS}")
+  protocol = choose_protocol(args, cfg, kind)
   dataset = build_dataset(kind, args.data, args.split, cfg.data.height, cfg.data.width, frame_offsets=(0,),
                           augment=False, ground_truth=True)
+  if "depth_gt" not in dataset.sample(0):
+    raise ValueError(f"split {args.split!r} of {args.data!r} has no ground-truth depth (expected "
+                     f"{dataset.ground_truth_file(dataset.samples[0])})")
+  print(f"evaluating {len(dataset)} frames of split {args.split!r} of {args.data} ({kind}, protocol "
+        f"{protocol.name})", file=sys.stderr, flush=True)
   frames = collect(dataset, predictor, args.batch_size)
   result = depth_eval.evaluate_depth(frames["gt"], frames["disp"], protocol, frames["sequence"])
   strata = stratified.stratified_errors(frames["gt"], frames["disp"], frames["strata"], protocol,

@@ -9,6 +9,7 @@ from typing import Callable
 import jax
 import numpy as np
 
+from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.ops import geometry, illumination
 from delightmono_jax.ops.metrics import disp_to_depth
@@ -79,6 +80,7 @@ def check_variables(networks, variables, height: int, width: int, source: str = 
 
 def make_predictor(cfg, variables, source: str = "variables") -> InferenceFn:
   """Config + variables -> ``predict(images [B, H, W, 3]) -> dict of numpy arrays`` (see :func:`inference_fn`)."""
+  cfg = config_lib.resolve(cfg)
   networks = models.build_networks(cfg.model)
   check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
   apply = inference_fn(networks, cfg.model, cfg.loss.center_range)

@@ -15,6 +15,9 @@ every result carries it. Presets:
   1 < gt < 300 mm: the lower cap only drops invalid pixels, the upper one sits above every rendered depth, so no
   ground-truth pixel of the scene is dropped and it clips only runaway predictions. Per-frame median scaling as
   in ``scared_af`` so the numbers read the same way.
+
+Which protocol a result uses when none is named depends on the dataset alone (``protocol_for``), whether training,
+its validation, its end-of-training test evaluation or ``delightmono evaluate`` computed it.
 """
 import dataclasses
 from typing import Optional
@@ -45,6 +48,8 @@ class Protocol:
     resize: "disparity" (resize the disparity to the gt size, then invert; AF-SfMLearner) or "depth" (invert,
       then resize).
     notes: what the protocol leaves to the data loader (crops applied to the images, units, sources).
+    model_max_depth: the depth head's range (``model.max_depth``) of a model trained on this protocol's data when
+      the config leaves it at 0 (AF-SfMLearner trains with 150 on SCARED; the synthetic scenes lie below 100).
   """
   name: str
   min_depth: float = 1e-3
@@ -56,6 +61,7 @@ class Protocol:
   crop: Optional[tuple[float, float, float, float]] = None
   resize: str = "disparity"
   notes: str = ""
+  model_max_depth: float = 150.0
 
   def __post_init__(self):
     if self.scaling not in SCALINGS:
@@ -114,8 +120,12 @@ PRESETS = {
               "loader (image and gt) before resizing; gt depth PNGs in mm."),
     "synthetic": Protocol(
         name="synthetic", min_depth=1.0, max_depth=300.0,
-        notes="built-in synthetic endoscope, gt z-depth in mm (0 = invalid); caps above every rendered depth."),
+        notes="built-in synthetic endoscope, gt z-depth in mm (0 = invalid); caps above every rendered depth.",
+        model_max_depth=100.0),
 }
+# A frame folder (a user's own scope) has no ground truth; its depth range is that of the real-tissue protocols.
+DATASET_PROTOCOLS = {"synthetic": "synthetic", "scared": "scared_af", "hamlyn": "hamlyn_endodac",
+                     "folder": "scared_af"}
 
 
 def get_protocol(name: str, **overrides) -> Protocol:
@@ -123,3 +133,10 @@ def get_protocol(name: str, **overrides) -> Protocol:
   if name not in PRESETS:
     raise ValueError(f"unknown protocol {name!r}; presets: {', '.join(PRESETS)}")
   return dataclasses.replace(PRESETS[name], **overrides) if overrides else PRESETS[name]
+
+
+def protocol_for(dataset: str, name: str = "", **overrides) -> Protocol:
+  """The protocol ``name``, or where it is empty the dataset's (``DATASET_PROTOCOLS``)."""
+  if not name and dataset not in DATASET_PROTOCOLS:
+    raise ValueError(f"dataset {dataset!r} has no default protocol; expected one of {', '.join(DATASET_PROTOCOLS)}")
+  return get_protocol(name or DATASET_PROTOCOLS[dataset], **overrides)

@@ -15,12 +15,14 @@ KAIMING_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
 TORCH_CONV_INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
 
 
+DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
+
+
 def parse_dtype(name: str) -> Any:
   """``"float32"`` or ``"bfloat16"`` (ModelConfig.dtype) -> the jnp dtype used for compute."""
-  dtypes = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
-  if name not in dtypes:
-    raise ValueError(f"model.dtype: got {name!r}, expected one of {sorted(dtypes)}")
-  return dtypes[name]
+  if name not in DTYPES:
+    raise ValueError(f"model.dtype: got {name!r}, expected one of {sorted(DTYPES)}")
+  return DTYPES[name]
 
 
 class BatchNorm(nn.Module):

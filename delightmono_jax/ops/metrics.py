@@ -6,6 +6,9 @@ METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 def disp_to_depth(sigmoid_disp, min_depth: float, max_depth: float):
   """``disp = 1/max + (1/min - 1/max) * s``, ``depth = 1/disp`` (works on jax and numpy arrays)."""
+  if not 0 < min_depth < max_depth:
+    raise ValueError(f"depth range ({min_depth}, {max_depth}): expected 0 < min_depth < max_depth (a config's "
+                     "model.max_depth=0 means the protocol's: pass the config through config.resolve first)")
   min_disp = 1.0 / max_depth
   max_disp = 1.0 / min_depth
   disp = min_disp + (max_disp - min_disp) * sigmoid_disp

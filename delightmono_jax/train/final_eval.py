@@ -1,7 +1,7 @@
 """The end of a training run: the test split scored under the config's protocol, printed and saved."""
 import argparse
 
-from delightmono_jax.eval import evaluate_cli
+from delightmono_jax.eval import evaluate_cli, protocols
 from delightmono_jax.eval.inference import make_pose_predictor, make_predictor
 from delightmono_jax.train import data_setup
 from delightmono_jax.train.state import merge_variables
@@ -12,14 +12,15 @@ def evaluate_test_split(result, data_arg: str | None = None) -> dict | None:
   would; writes ``workdir/eval/test.{json,csv}``."""
   cfg = result.cfg
   path = data_setup.resolve_data_path(cfg, data_arg)
-  if cfg.data.dataset not in evaluate_cli.DEFAULT_PROTOCOL or not data_setup.split_exists(path, "test"):
+  if cfg.data.dataset not in evaluate_cli.GROUND_TRUTH_DATASETS or not data_setup.split_exists(path, "test"):
     print(f"no test split with ground truth in {path}: skipping the test evaluation")
     return None
   (result.workdir / "eval").mkdir(exist_ok=True)
   parser = argparse.ArgumentParser()
   evaluate_cli.add_arguments(parser)
   args = parser.parse_args(["--checkpoint", str(result.workdir), "--data", path, "--split", "test",
-                            "--dataset", cfg.data.dataset, "--protocol", cfg.data.protocol,
+                            "--dataset", cfg.data.dataset, "--protocol", protocols.protocol_for(
+                                cfg.data.dataset, cfg.data.protocol).name,
                             "--batch-size", str(cfg.train.batch_size), "--out", str(result.workdir / "eval" / "test")])
   variables = merge_variables(result.state.params, result.state.batch_stats)
   predictor = make_predictor(cfg, variables, "train state")

@@ -93,7 +93,7 @@ def validate(cfg, variables, dataset, eval_terms, predictor) -> dict:
   result = {f"val/{k}": v / max(count, 1) for k, v in totals.items()}
   result["val/loss"] = float(sum(getattr(cfg.loss, f"w_{k}") * v / max(count, 1) for k, v in totals.items()))
   if gts:
-    depth = depth_eval.evaluate_depth(gts, disps, protocols.get_protocol(cfg.data.protocol))
+    depth = depth_eval.evaluate_depth(gts, disps, protocols.protocol_for(cfg.data.dataset, cfg.data.protocol))
     result.update({f"val/{k}": v for k, v in depth.metrics.items()})
   return result
 
@@ -112,12 +112,13 @@ def _visuals(predictor, batch) -> dict:
 
 def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume: bool = False,
           networks: models.Networks | None = None) -> TrainResult:
-  """Trains ``cfg`` in ``workdir``. With ``resume`` continues exactly from the latest checkpoint there.
+  """Trains ``cfg`` (resolved first) in ``workdir``. With ``resume`` continues exactly from the latest checkpoint there.
 
   ``networks`` replaces ``models.build_networks(cfg.model)`` (research forks, fast tests).
   """
   from delightmono_jax.eval.inference import inference_fn
   workdir = pathlib.Path(workdir).absolute()
+  cfg = config_lib.resolve(cfg)
   checkpoints_dir = workdir / "checkpoints"
   if not resume and checkpoints_dir.is_dir() and any(p.name.isdigit() for p in checkpoints_dir.iterdir()):
     raise FileExistsError(f"{workdir} already holds checkpoints; pass --resume to continue, or a new --workdir")

@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from delightmono_jax import config as config_lib
+
 from delightmono_jax.ops.reductions import sum_of_squares
 from delightmono_jax.train import forward as forward_lib
 from delightmono_jax.train import loss_terms
@@ -66,7 +68,7 @@ def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[Tr
 def make_train_step(networks, cfg, tx, mesh=None):
   """``jit``-compiled ``step(state, batch) -> (state, metrics)``; the state is donated. With ``mesh`` the batch is
   sharded on its ``data`` axis and the state replicated."""
-  fn = functools.partial(train_step, networks=networks, cfg=cfg, tx=tx)
+  fn = functools.partial(train_step, networks=networks, cfg=config_lib.resolve(cfg), tx=tx)
   if mesh is None:
     return jax.jit(fn, donate_argnums=0)
   rep = replicated(mesh)
