@@ -70,12 +70,14 @@ def _rgb(root, n):
 
 
 def test_restore_returns_the_trained_variables_on_the_default_device_without_warnings(trained):
-  _, workdir, result = trained
+  root, workdir, result = trained
   with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
     cfg, variables = restore_for_inference(workdir)
   assert not [w for w in caught if "Sharding info" in str(w.message)]
-  assert cfg == config_lib.resolve(small_config()) and sorted(variables) == sorted(models.GROUPS)
+  resolved = config_lib.resolve(small_config())   # what ran: the defaults filled, the data path recorded
+  assert cfg == dataclasses.replace(resolved, data=dataclasses.replace(resolved.data, path=str(root)))
+  assert sorted(variables) == sorted(models.GROUPS)
   trained_vars = jax.device_get({g: {"params": result.state.params[g],
                                      **({"batch_stats": result.state.batch_stats[g]}
                                         if g in result.state.batch_stats else {})} for g in result.state.params})

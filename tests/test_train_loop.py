@@ -1,5 +1,6 @@
 """The training loop on a tiny dataset: exact resume, refusal of another model config, the non-finite guard."""
 import dataclasses
+import json
 
 import jax
 import numpy as np
@@ -75,12 +76,15 @@ def test_non_finite_loss_stops_naming_the_term_after_saving_the_last_good_state(
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_skip_mode_counts_the_skipped_steps(dataset, tmp_path):
+def test_skip_mode_counts_the_skipped_steps_and_a_run_that_skipped_most_fails(dataset, tmp_path):
   networks = tiny_networks()._replace(reflectance=_NaNReflectance())
   cfg = _cfg(3)
   cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, skip_nonfinite=True))
-  result = loop.train(cfg, tmp_path / "w", dataset, networks=networks)
-  assert result.skipped_steps == 3 and result.history[-1]["skipped_steps"] == 3
+  with pytest.raises(loop.NonFiniteLossError, match="3 of 3 steps were skipped as non-finite"):
+    loop.train(cfg, tmp_path / "w", dataset, networks=networks)
+  rows = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
+  assert [r["skipped_steps"] for r in rows if "skipped_steps" in r] == [1, 2, 3]
+  assert (tmp_path / "w" / "checkpoints" / "3").is_dir()
 
 
 def test_relative_workdir_trains_checkpoints_and_restores(dataset, tmp_path, monkeypatch):

@@ -1,24 +1,78 @@
 """Checkpoints (orbax v1): the whole train state, the data iterator position, the epoch and the config, together.
 
 Each save is atomic (orbax writes a temporary directory and renames it on commit, so a crash while saving never
-touches the previous checkpoints). The latest ``keep`` checkpoints are preserved, plus the best one by the validation
-metric. A checkpoint records the model config's fingerprint; resuming under another model config is refused.
+touches the previous checkpoints). Once committed, the sha256 of every file of the step is written to its
+``MANIFEST``; a restore verifies it (and that the restored values are finite): a resume falls back to the newest
+intact checkpoint, moving damaged ones aside (``damaged-<step>``), and inference refuses a damaged one. The latest
+``keep`` checkpoints are preserved, plus the best one by the validation metric. A checkpoint records the model
+config's fingerprint; resuming under another model config is refused.
 """
+import hashlib
 import json
+import os
 import pathlib
 
 import jax
+import numpy as np
 import orbax.checkpoint as ocp
 
 from delightmono_jax import __version__
 from delightmono_jax import config as config_lib
+from delightmono_jax.errors import UserError, first_line
 
 _policies = ocp.v1.training.preservation_policies
 CHECKPOINT_DIR = "checkpoints"
+MANIFEST = "sha256_manifest.json"
 
 
-class CheckpointMismatchError(ValueError):
+class CheckpointMismatchError(UserError):
   """The checkpoint was written by a different model config."""
+
+
+def _sha256(path: pathlib.Path) -> str:
+  digest = hashlib.sha256()
+  with open(path, "rb") as f:
+    while chunk := f.read(1 << 20):
+      digest.update(chunk)
+  return digest.hexdigest()
+
+
+def write_manifest(step_dir: pathlib.Path) -> None:
+  """``step_dir/MANIFEST``: size and sha256 of every file of a committed checkpoint (written atomically)."""
+  files = sorted(p for p in step_dir.rglob("*") if p.is_file() and p.name != MANIFEST)
+  entries = {str(p.relative_to(step_dir)): {"size": p.stat().st_size, "sha256": _sha256(p)} for p in files}
+  partial = step_dir / f".{MANIFEST}.partial"
+  partial.write_text(json.dumps(entries, indent=1))
+  os.replace(partial, step_dir / MANIFEST)
+
+
+def manifest_problem(step_dir: pathlib.Path) -> str | None:
+  """None when every file listed in the manifest has its recorded size and hash (or the checkpoint predates
+  manifests); else what is wrong, naming the file."""
+  manifest = step_dir / MANIFEST
+  if not manifest.is_file():
+    return None
+  try:
+    entries = json.loads(manifest.read_text())
+  except (OSError, ValueError) as error:
+    return f"{manifest} cannot be read ({error})"
+  for name, entry in entries.items():
+    path = step_dir / name
+    if not path.is_file():
+      return f"{path} is missing"
+    if path.stat().st_size != entry["size"]:
+      return f"{path} has {path.stat().st_size} bytes, {entry['size']} were saved"
+    if _sha256(path) != entry["sha256"]:
+      return f"{path} does not match its saved sha256 (damaged bytes)"
+  return None
+
+
+def _nonfinite_problem(tree, where) -> str | None:
+  for path, leaf in jax.tree_util.tree_leaves_with_path(tree):
+    value = np.asarray(jax.device_get(leaf))
+    if np.issubdtype(value.dtype, np.floating) and not np.isfinite(value).all():
+      return f"{where}: {jax.tree_util.keystr(path)} holds non-finite values"
+  return None
 
 
 def _checkpoint_root(path) -> pathlib.Path:
@@ -44,27 +98,56 @@ class Checkpoints:
     latest = self._checkpointer.latest
     return None if latest is None else int(latest.step)
 
-  def save(self, state, cfg, epoch: int, data_state, best_metric: float | None = None, metric_name: str = ""):
-    """Saves ``state`` at ``state.step``; ``best_metric`` (lower is better) takes part in best-by-validation."""
+  def save(self, state, cfg, epoch: int, data_state, best_metric: float | None = None, metric_name: str = "",
+           skipped_steps: int = 0):
+    """Saves ``state`` at ``state.step``, then its manifest; ``best_metric`` (lower is better) takes part in
+    best-by-validation. A failed save raises UserError; the checkpoints saved before are untouched."""
     meta = {"epoch": int(epoch), "data_iterator": json.dumps(data_state, default=_json_bytes),
             "config": json.dumps(config_lib.to_dict(cfg)), "model_fingerprint": config_lib.model_fingerprint(cfg),
-            "version": __version__, "metric_name": metric_name}
+            "version": __version__, "metric_name": metric_name, "skipped_steps": int(skipped_steps)}
     metrics = None if best_metric is None else {"value": float(best_metric)}
-    self._checkpointer.save_checkpointables(int(jax.device_get(state.step)), {"state": state, "meta": meta},
-                                            metrics=metrics, force=True)
+    step = int(jax.device_get(state.step))
+    try:
+      self._checkpointer.save_checkpointables(step, {"state": state, "meta": meta}, metrics=metrics, force=True)
+      if jax.process_index() == 0:
+        write_manifest(self.directory / str(step))
+    except Exception as error:  # a full disk or a lost mount surfaces as many types through orbax
+      raise UserError(f"could not save checkpoint {step} in {self.directory} ({first_line(error)}); the "
+                      f"checkpoints saved before it are intact: free space or fix the folder, then --resume") from error
 
   def wait(self):
     self._checkpointer.wait()
 
-  def restore(self, abstract_state, cfg, step: int | None = None):
-    """-> (state, epoch, data iterator state). Raises CheckpointMismatchError for another model config."""
-    step = self.latest_step if step is None else step
-    if step is None:
-      raise FileNotFoundError(f"no checkpoint to resume in {self.directory}")
-    meta = self._checkpointer.load_checkpointables(step, {"meta": None})["meta"]
-    check_fingerprint(meta, cfg, self.directory / str(step))
-    state = self._checkpointer.load_checkpointables(step, {"state": abstract_state})["state"]
-    return state, int(meta["epoch"]), json.loads(meta["data_iterator"])
+  def restore(self, abstract_state, cfg, log=print):
+    """The newest intact checkpoint -> (state, meta); damaged newer ones are moved aside to ``damaged-<step>``
+    and ``log`` says so. Raises CheckpointMismatchError for another model config, UserError when none is intact."""
+    damaged = []
+    for info in reversed(self._checkpointer.checkpoints):
+      step, where = int(info.step), self.directory / str(info.step)
+      problem, state, meta = manifest_problem(where), None, None
+      if problem is None:
+        try:
+          meta = self._checkpointer.load_checkpointables(step, {"meta": None})["meta"]
+        except Exception as error:  # whatever orbax raises for a truncated or garbled file
+          problem = f"{where} cannot be read ({first_line(error)})"
+      if problem is None:
+        check_fingerprint(meta, cfg, where)
+        try:
+          state = self._checkpointer.load_checkpointables(step, {"state": abstract_state})["state"]
+          problem = _nonfinite_problem(state, where)
+        except Exception as error:
+          problem = f"{where} cannot be read ({first_line(error)})"
+      if problem is None:
+        if damaged:
+          self._checkpointer.reload()
+          log(f"resuming from checkpoint {step}, the newest intact one; moved aside as damaged: {'; '.join(damaged)}")
+        return state, meta
+      aside = self.directory / f"damaged-{step}"
+      if jax.process_index() == 0:
+        os.replace(where, aside)
+      damaged.append(f"{step} -> {aside.name} ({problem})")
+    raise UserError(f"--resume: no intact checkpoint in {self.directory} "
+                    f"({'; '.join(damaged) if damaged else 'none was saved'}); run without --resume to start again")
 
   def close(self):
     self._checkpointer.close()
@@ -130,14 +213,27 @@ def restore_for_inference(path):
   root, step = _step_dir(path)
   context = ocp.v1.Context()
   context.pytree.loading.partial_load = True
+  where = root / str(step)
+  problem = manifest_problem(where)
+  if problem:
+    raise UserError(f"checkpoint {where} is damaged: {problem}")
   checkpointer = ocp.v1.training.Checkpointer(root, context=context)
   try:
-    meta = checkpointer.load_checkpointables(step, {"meta": None})["meta"]
-    cfg = config_lib.from_dict(json.loads(meta["config"]))
-    _check_workdir_config(pathlib.Path(path).absolute(), meta, root / str(step))
-    abstract = _inference_abstract(checkpointer.checkpointables_metadata(step).metadata["state"])
-    state = checkpointer.load_checkpointables(step, {"state": abstract})["state"]
+    try:
+      meta = checkpointer.load_checkpointables(step, {"meta": None})["meta"]
+      cfg = config_lib.from_dict(json.loads(meta["config"]))
+    except Exception as error:  # whatever orbax raises for a truncated or garbled file
+      raise UserError(f"checkpoint {where} cannot be read ({first_line(error)})") from error
+    _check_workdir_config(pathlib.Path(path).absolute(), meta, where)
+    try:
+      abstract = _inference_abstract(checkpointer.checkpointables_metadata(step).metadata["state"])
+      state = checkpointer.load_checkpointables(step, {"state": abstract})["state"]
+    except Exception as error:
+      raise UserError(f"checkpoint {where} cannot be read ({first_line(error)})") from error
   finally:
     checkpointer.close()
+  problem = _nonfinite_problem(state, where)
+  if problem:
+    raise UserError(f"checkpoint {where} is damaged: {problem}")
   params, stats = state["params"], state.get("batch_stats", {})
   return cfg, {g: {"params": p, **({"batch_stats": stats[g]} if g in stats else {})} for g, p in params.items()}

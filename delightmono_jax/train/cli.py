@@ -1,7 +1,6 @@
 """`delightmono train --config configs/X.py [--data DIR] [--workdir DIR] [--resume] [key=value ...]`."""
 import argparse
 import pathlib
-import sys
 
 from delightmono_jax import config as config_lib
 
@@ -11,8 +10,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--data", help="dataset root (default: data.path, else the built-in synthetic data, "
                                      "rendered once into ~/.cache/delightmono)")
   parser.add_argument("--workdir", help="where checkpoints, metrics and events go (default: runs/<config name>)")
-  parser.add_argument("--resume", action="store_true", help="continue exactly from the latest checkpoint in "
-                                                            "--workdir")
+  parser.add_argument("--resume", action="store_true", help="continue exactly from the newest intact checkpoint "
+                                                            "in --workdir")
+  parser.add_argument("--allow-config-change", action="store_true",
+                      help="with --resume: continue even though the data or training settings differ from the "
+                           "run's config.json (the change is printed and recorded)")
   parser.add_argument("overrides", nargs="*", metavar="key=value",
                       help="config overrides, e.g. train.max_steps=100 loss.beta=0.3 data.height=128")
 
@@ -21,15 +23,12 @@ def run(args) -> int:
   from delightmono_jax.train.distributed import initialize_from_env
   initialize_from_env()  # multi-host: DELIGHTMONO_COORDINATOR / _NUM_PROCESSES / _PROCESS_ID (README)
   from delightmono_jax.train import loop
-  from delightmono_jax.train.checkpoint import CheckpointMismatchError
   cfg = config_lib.load_config(args.config, args.overrides)
   workdir = pathlib.Path(args.workdir or pathlib.Path("runs") / cfg.name)
-  try:
-    result = loop.train(cfg, workdir, data_path=args.data, resume=args.resume)
-  except (loop.NonFiniteLossError, CheckpointMismatchError, FileExistsError, FileNotFoundError, ValueError) as err:
-    print(f"\ndelightmono train: error: {err}", file=sys.stderr)
-    return 1
-  print(f"\ntrained {cfg.name} to step {int(result.state.step)} in {workdir}")
+  result = loop.train(cfg, workdir, data_path=args.data, resume=args.resume,
+                      allow_config_change=args.allow_config_change)
+  skipped = f" ({result.skipped_steps} skipped as non-finite)" if result.skipped_steps else ""
+  print(f"\ntrained {cfg.name} to step {int(result.state.step)}{skipped} in {workdir}")
   if result.validation:
     last = result.validation[-1]
     print("last validation: " + ", ".join(f"{k[4:]}={v:.4f}" for k, v in last.items() if k.startswith("val/")))

@@ -1,8 +1,10 @@
 """Datasets for training: the config's dataset, or the built-in synthetic one rendered once into a cache."""
 import os
 import pathlib
+import sys
 
 from delightmono_jax.data import build_dataset
+from delightmono_jax.errors import UserError
 
 
 def cache_dir() -> pathlib.Path:
@@ -11,19 +13,40 @@ def cache_dir() -> pathlib.Path:
   return pathlib.Path(root).expanduser()
 
 
-def resolve_data_path(cfg, data_arg: str | None = None) -> str:
-  """``--data`` if given, else ``data.path``; with neither, the synthetic preset rendered into the cache once, at
-  the config's resolution (rendering at the training size is both faster and sharper than resizing)."""
+def _synthetic_cache(cfg) -> pathlib.Path:
+  return cache_dir() / "synthetic" / f"{cfg.data.synthetic_preset}-{cfg.data.height}x{cfg.data.width}-seed0"
+
+
+def data_location(cfg, data_arg: str | None = None) -> pathlib.Path:
+  """The dataset's absolute path: ``--data`` if given, else ``data.path``; with neither, the synthetic preset's
+  folder in the cache."""
   path = data_arg or cfg.data.path
   if path:
-    return path
+    return pathlib.Path(path).expanduser().absolute()
   if cfg.data.dataset != "synthetic":
-    raise ValueError(f"data.dataset={cfg.data.dataset!r} needs --data (or data.path): only the synthetic dataset "
-                     "can be made here")
+    raise UserError(f"data.dataset={cfg.data.dataset!r} needs --data (or data.path): only the synthetic dataset "
+                    "can be made here")
+  return _synthetic_cache(cfg)
+
+
+def resolve_data_path(cfg, data_arg: str | None = None) -> str:
+  """``data_location``; the synthetic cache (also when a recorded config names it) is rendered there once, at the
+  config's resolution (rendering at the training size is both faster and sharper than resizing), and rendered
+  again if a render was cut short."""
+  out = data_location(cfg, data_arg)
+  if cfg.data.dataset != "synthetic" or out != _synthetic_cache(cfg):
+    return str(out)
   from delightmono_jax.data.synthetic import render_dataset
-  size = {"height": cfg.data.height, "width": cfg.data.width}
-  out = cache_dir() / "synthetic" / f"{cfg.data.synthetic_preset}-{size['height']}x{size['width']}-seed0"
-  return str(render_dataset(out, preset=cfg.data.synthetic_preset, seed=0, progress=True, reuse=True, **size))
+  request = {"preset": cfg.data.synthetic_preset, "seed": 0, "progress": True, "reuse": True,
+             "height": cfg.data.height, "width": cfg.data.width}
+  if not (out / "manifest.json").is_file():
+    print(f"rendering the synthetic {cfg.data.synthetic_preset} dataset at {cfg.data.height}x{cfg.data.width} "
+          f"into {out}", file=sys.stderr, flush=True)
+  try:
+    return str(render_dataset(out, **request))
+  except FileExistsError:  # a render killed halfway, or one of an older renderer: the cache is ours to redo
+    print(f"{out} holds an incomplete or outdated render: rendering it again", file=sys.stderr, flush=True)
+    return str(render_dataset(out, overwrite=True, **request))
 
 
 def split_exists(path: str, split: str) -> bool:

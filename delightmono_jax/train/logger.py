@@ -1,4 +1,6 @@
-"""Metrics logging on process 0: JSON lines (one object per logged step), TensorBoard events, a progress line."""
+"""Metrics logging on process 0: JSON lines (one object per logged step), TensorBoard events, a progress line.
+
+The step rate and the ETA count from the end of the run's first step, which includes compiling the step."""
 import json
 import pathlib
 import sys
@@ -10,11 +12,13 @@ import numpy as np
 
 class Logger:
 
-  def __init__(self, workdir, total_steps: int, start_step: int = 0, stream=sys.stderr):
+  def __init__(self, workdir, total_steps: int, stream=None):
     self.enabled = jax.process_index() == 0
     self.total_steps = total_steps
-    self._stream = stream
-    self._start = (time.perf_counter(), start_step)
+    self._stream = stream or sys.stderr
+    self._started = time.perf_counter()
+    self._start = None          # (time, step) at the end of the first step
+    self._line_open = False
     if not self.enabled:
       return
     workdir = pathlib.Path(workdir)
@@ -39,24 +43,33 @@ class Logger:
       self._tb.add_image(name, np.clip(np.asarray(image), 0, 1), step, dataformats="HWC")
     self._tb.flush()
 
+  def first_step_done(self, step: int) -> None:
+    self._start = (time.perf_counter(), step)
+    self.message(f"step {step} done in {self._start[0] - self._started:.1f} s (compiling included)")
+
   def progress(self, step: int, loss: float, epoch: int) -> None:
     if not self.enabled:
       return
-    start_time, start_step = self._start
-    elapsed = time.perf_counter() - start_time
-    rate = (step - start_step) / elapsed if elapsed > 0 else 0.0
+    rate = float("nan")
+    if self._start is not None and step > self._start[1]:
+      rate = (step - self._start[1]) / max(time.perf_counter() - self._start[0], 1e-9)
     eta = (self.total_steps - step) / rate if rate > 0 else float("nan")
     eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "--:--:--"
-    self._stream.write(f"\rstep {step}/{self.total_steps} epoch {epoch} | {rate:.2f} steps/s | ETA {eta_text} | "
+    rate_text = f"{rate:.2f}" if np.isfinite(rate) else "-"
+    self._stream.write(f"\rstep {step}/{self.total_steps} epoch {epoch} | {rate_text} steps/s | ETA {eta_text} | "
                        f"loss {loss:.4f}   ")
     self._stream.flush()
+    self._line_open = True
 
   def message(self, text: str) -> None:
     if self.enabled:
-      self._stream.write(("\n" if text else "") + text + "\n")
+      self._stream.write(("\n" if self._line_open else "") + text + "\n")
       self._stream.flush()
+      self._line_open = False
 
   def close(self) -> None:
     if self.enabled:
+      if self._line_open:
+        self._stream.write("\n")
       self._jsonl.close()
       self._tb.close()

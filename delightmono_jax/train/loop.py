@@ -2,6 +2,7 @@
 import dataclasses
 import json
 import pathlib
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,8 @@ import numpy as np
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.data import pipeline
-from delightmono_jax.train import data_setup, loss_terms, sharding
+from delightmono_jax.errors import TrainingFailed
+from delightmono_jax.train import data_setup, loss_terms, run_dir, sharding
 from delightmono_jax.train import forward as forward_lib
 from delightmono_jax.train.checkpoint import Checkpoints
 from delightmono_jax.train.logger import Logger
@@ -21,8 +23,8 @@ from delightmono_jax.train.step import make_train_step
 TRAIN_KEYS = ("images", "images_aug", "K")
 
 
-class NonFiniteLossError(RuntimeError):
-  """A step produced a non-finite loss or gradient; the last good state was saved."""
+class NonFiniteLossError(TrainingFailed):
+  """A step produced a non-finite loss or gradient (or most steps were skipped as such); the state was saved."""
 
 
 @dataclasses.dataclass
@@ -110,27 +112,41 @@ def _visuals(predictor, batch) -> dict:
           "reflectance": out["reflectance"][0], "illumination": out["light"][0]}
 
 
+def _say(text: str) -> None:
+  if jax.process_index() == 0:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _random_weights_warning(cfg) -> str:
+  return (f"warning: data.dataset={cfg.data.dataset!r} is real data, but this run starts from random weights; "
+          "the published peers start from an ImageNet encoder: `delightmono import-weights --encoder "
+          "resnet18.pth --out weights/imagenet_r18`, then train.init_weights=weights/imagenet_r18")
+
+
 def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume: bool = False,
-          networks: models.Networks | None = None) -> TrainResult:
-  """Trains ``cfg`` (resolved first) in ``workdir``. With ``resume`` continues exactly from the latest checkpoint there.
+          networks: models.Networks | None = None, allow_config_change: bool = False) -> TrainResult:
+  """Trains ``cfg`` (resolved first) in ``workdir``. With ``resume`` continues exactly from the newest intact
+  checkpoint there, refusing changed data or training settings unless ``allow_config_change``.
 
   ``networks`` replaces ``models.build_networks(cfg.model)`` (research forks, fast tests).
   """
   from delightmono_jax.eval.inference import inference_fn
   workdir = pathlib.Path(workdir).absolute()
   cfg = config_lib.resolve(cfg)
-  checkpoints_dir = workdir / "checkpoints"
-  if not resume and checkpoints_dir.is_dir() and any(p.name.isdigit() for p in checkpoints_dir.iterdir()):
-    raise FileExistsError(f"{workdir} already holds checkpoints; pass --resume to continue, or a new --workdir")
-  workdir.mkdir(parents=True, exist_ok=True)
+  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, path=str(data_setup.data_location(cfg, data_path))))
+  run_dir.check_start(workdir, resume)
+  if resume:
+    run_dir.check_resume_settings(workdir, cfg, allow_config_change, _say)
+  mesh = sharding.make_mesh()
+  sharding.check_batch_size(cfg.train.batch_size, mesh)
+  run_dir.probe_writable(workdir)
 
-  path = data_setup.resolve_data_path(cfg, data_path)
+  _say(f"loading the data: {cfg.data.dataset} at {cfg.data.path}")
+  path = data_setup.resolve_data_path(cfg)
   train_ds = data_setup.make_dataset(cfg, path, "train", augment=cfg.data.augment)
   val_ds = (data_setup.make_dataset(cfg, path, "val", augment=False)
             if cfg.train.validate and data_setup.split_exists(path, "val") else None)
 
-  mesh = sharding.make_mesh()
-  sharding.check_batch_size(cfg.train.batch_size, mesh)
   local_batch = cfg.train.batch_size // jax.process_count()
   steps_per_epoch = pipeline.steps_per_epoch(train_ds, local_batch)
   if steps_per_epoch == 0:
@@ -144,38 +160,52 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   rep = sharding.replicated(mesh)
   state = jax.jit(lambda: create_train_state(initial_variables(networks, cfg, init_rng), tx, state_rng),
                   out_shardings=rep)()
+  run_dir.check_free_space(workdir, sum(x.nbytes for x in jax.tree.leaves(state)))
   checkpoints = Checkpoints(workdir, cfg.train.keep_checkpoints)
   iterator = pipeline.train_iterator(train_ds, local_batch, cfg.train.seed, cfg.data.num_workers,
                                      prefetch=cfg.data.prefetch)
-  epoch = 0
+  epoch, skipped = 0, 0
   if resume and checkpoints.latest_step is not None:
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), state)
-    state, epoch, data_state = checkpoints.restore(abstract, cfg)
-    iterator.set_state(data_state)
+    state, meta = checkpoints.restore(abstract, cfg, log=_say)
+    epoch, skipped = int(meta["epoch"]), int(meta.get("skipped_steps", 0))
+    iterator.set_state(json.loads(meta["data_iterator"]))
+  else:
+    if resume:
+      _say(f"--resume: {workdir} holds no checkpoint yet; starting at step 0")
+    if not cfg.train.init_weights and cfg.data.dataset != "synthetic":
+      _say(_random_weights_warning(cfg))
   start = int(jax.device_get(state.step))
-  # written only once a resume has passed the model-fingerprint check, so it always describes the checkpoints
-  (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
+  if jax.process_index() == 0:
+    run_dir.truncate_metrics(workdir, start)
+    # written only once a resume has passed the model-fingerprint check, so it always describes the checkpoints
+    (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
 
   step_fn = make_train_step(networks, cfg, tx, mesh)
   eval_terms = make_eval_terms(networks, cfg)
   apply = inference_fn(networks, cfg.model, cfg.loss.center_range)
   schedule = learning_rate_schedule(cfg.optim, steps_per_epoch)
-  logger = Logger(workdir, total_steps, start)
+  logger = Logger(workdir, total_steps)
   logger.message(f"training {cfg.name}: {len(train_ds)} samples, {steps_per_epoch} steps/epoch, steps {start}->"
-                 f"{total_steps}, {mesh.devices.size} device(s), data {path}")
-  history, validations, skipped = [], [], 0
+                 f"{total_steps}, {mesh.devices.size} device(s), data {path}; protocol {cfg.data.protocol}, depth "
+                 f"range {cfg.model.min_depth:g}-{cfg.model.max_depth:g}, init "
+                 f"{cfg.train.init_weights or 'random'}; config {workdir / 'config.json'}")
+  logger.message("compiling the train step (the first step includes it)")
+  history, validations = [], []
   save_every = cfg.train.checkpoint_every or steps_per_epoch
   try:
     for step in range(start, total_steps):
       batch = next(iterator)
       state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in TRAIN_KEYS}, mesh))
       done = step + 1
+      if step == start:
+        logger.first_step_done(done)
       epoch = done // steps_per_epoch
       finite = bool(jax.device_get(metrics["finite"]))
       if not finite:
         failed = _first_nonfinite(jax.device_get(metrics))
         if not cfg.optim.skip_nonfinite:
-          checkpoints.save(state, cfg, epoch, iterator.get_state())
+          checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
           checkpoints.wait()
           raise NonFiniteLossError(
               f"step {done}: non-finite {', '.join(failed)}; the state before this step was saved to "
@@ -194,20 +224,25 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
       end_of_epoch = done % steps_per_epoch == 0
       if val_ds is not None and (end_of_epoch or done == total_steps):
         variables = merge_variables(state.params, state.batch_stats)
+        logger.message(f"validating at step {done} on {len(val_ds)} samples")
         result = validate(cfg, variables, val_ds, eval_terms, _predictor(apply, state))
         validations.append({"step": done, **result})
         logger.scalars(done, result)
         best = result.get("val/abs_rel", result["val/loss"])
-        checkpoints.save(state, cfg, epoch, iterator.get_state(), best_metric=best,
+        checkpoints.save(state, cfg, epoch, iterator.get_state(), best_metric=best, skipped_steps=skipped,
                          metric_name="val/abs_rel" if "val/abs_rel" in result else "val/loss")
       elif done % save_every == 0 or done == total_steps:
-        checkpoints.save(state, cfg, epoch, iterator.get_state())
+        checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
   except KeyboardInterrupt:
-    checkpoints.save(state, cfg, epoch, iterator.get_state())
+    checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
     logger.message(f"interrupted: saved step {int(jax.device_get(state.step))}; continue with --resume")
     raise
   finally:
     checkpoints.wait()
     checkpoints.close()
     logger.close()
+  if 2 * skipped > total_steps:
+    raise NonFiniteLossError(f"{skipped} of {total_steps} steps were skipped as non-finite (optim.skip_nonfinite); "
+                             f"the final state was saved to {checkpoints.directory}, but the run did not train: lower "
+                             "optim.learning_rate or set optim.grad_clip_norm")
   return TrainResult(state, cfg, workdir, history, validations, skipped)
