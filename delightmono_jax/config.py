@@ -95,6 +95,7 @@ class TrainConfig:
   checkpoint_every: int = 0           # steps; 0: once per epoch
   keep_checkpoints: int = 3
   validate: bool = True
+  validate_every: int = 0             # steps; 0: at the end of each epoch (and always at the end of the run)
   val_max_batches: int = 0            # 0: the whole val split
   init_weights: str = ""              # an `import-weights` checkpoint to start from (ImageNet / Monodepth2)
   evaluate_test: bool = True          # evaluate the test split when training ends

@@ -358,3 +358,14 @@ def test_cli_refuses_non_empty_out_unless_overwrite(tmp_path, capsys):
   assert cli.main(args) == 2
   assert "not empty" in capsys.readouterr().err
   assert cli.main(args + ["--overwrite"]) == 0
+
+
+def test_split_margin_keeps_the_frames_whose_neighbours_exist_and_is_part_of_the_request(tmp_path):
+  out = synthetic.render_dataset(tmp_path / "m", "tiny", sequences=1, frames=8, split_margin=3)
+  lines = (out / "splits" / "train_files.txt").read_text().splitlines()
+  assert lines == [f"seq_000\t{i}\tl" for i in (3, 4)]   # frames 3 and 4 have +-3 neighbours in 0..7
+  assert json.loads((out / "manifest.json").read_text())["request"]["split_margin"] == 3
+  with pytest.raises(FileExistsError):   # another margin is another request: the cache is not reused
+    synthetic.render_dataset(out, "tiny", sequences=1, frames=8, split_margin=2)
+  with pytest.raises(ValueError, match="split_margin"):
+    synthetic.render_dataset(tmp_path / "n", "tiny", sequences=1, frames=8, split_margin=4)

@@ -13,8 +13,15 @@ def cache_dir() -> pathlib.Path:
   return pathlib.Path(root).expanduser()
 
 
+def _split_margin(cfg) -> int:
+  """The frames a split lists must have every neighbour the frame offsets ask for."""
+  return max(abs(int(o)) for o in cfg.data.frame_offsets)
+
+
 def _synthetic_cache(cfg) -> pathlib.Path:
-  return cache_dir() / "synthetic" / f"{cfg.data.synthetic_preset}-{cfg.data.height}x{cfg.data.width}-seed0"
+  margin = _split_margin(cfg)
+  return cache_dir() / "synthetic" / (f"{cfg.data.synthetic_preset}-{cfg.data.height}x{cfg.data.width}-seed0"
+                                      + (f"-margin{margin}" if margin != 1 else ""))
 
 
 def data_location(cfg, data_arg: str | None = None) -> pathlib.Path:
@@ -38,7 +45,7 @@ def resolve_data_path(cfg, data_arg: str | None = None) -> str:
     return str(out)
   from delightmono_jax.data.synthetic import render_dataset
   request = {"preset": cfg.data.synthetic_preset, "seed": 0, "progress": True, "reuse": True,
-             "height": cfg.data.height, "width": cfg.data.width}
+             "height": cfg.data.height, "width": cfg.data.width, "split_margin": _split_margin(cfg)}
   if not (out / "manifest.json").is_file():
     print(f"rendering the synthetic {cfg.data.synthetic_preset} dataset at {cfg.data.height}x{cfg.data.width} "
           f"into {out}", file=sys.stderr, flush=True)

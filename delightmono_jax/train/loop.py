@@ -221,8 +221,8 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         logger.progress(done, values["loss"], epoch)
       if cfg.train.image_every and done % cfg.train.image_every == 0:
         logger.images(done, _visuals(_predictor(apply, state), batch))
-      end_of_epoch = done % steps_per_epoch == 0
-      if val_ds is not None and (end_of_epoch or done == total_steps):
+      validation_due = done % (cfg.train.validate_every or steps_per_epoch) == 0
+      if val_ds is not None and (validation_due or done == total_steps):
         variables = merge_variables(state.params, state.batch_stats)
         logger.message(f"validating at step {done} on {len(val_ds)} samples")
         result = validate(cfg, variables, val_ds, eval_terms, _predictor(apply, state))

@@ -12,6 +12,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--height", type=int)
   parser.add_argument("--width", type=int)
   parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--split-margin", type=int, default=1,
+                      help="split files list frames with this many neighbours on each side (3 for offsets +-3)")
   parser.add_argument("--no-specular", action="store_true", help="diffuse only (specular weight 0)")
   parser.add_argument("--no-noise", action="store_true", help="no shot or read noise")
   parser.add_argument("--overwrite", action="store_true", help="replace a previous dataset in --out")
@@ -29,6 +31,7 @@ def overrides_from_args(args) -> dict:
 
 def run(args) -> int:
   out = writer.render_dataset(args.out, args.preset, seed=args.seed, overwrite=args.overwrite, progress=True, reuse=False,
+                              split_margin=args.split_margin,
                               **overrides_from_args(args))
   print(out)
   return 0

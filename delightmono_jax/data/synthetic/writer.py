@@ -102,8 +102,11 @@ def _print_progress(done: int, total: int, started: float) -> None:
 
 
 def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrite: bool = False,
-                   progress=None, reuse: bool = True, **overrides) -> pathlib.Path:
+                   progress=None, reuse: bool = True, split_margin: int = 1, **overrides) -> pathlib.Path:
   """Renders ``preset`` (with ``overrides``, any presets.Preset field) into ``out_dir``; returns its path.
+
+  The split files list the frames that have ``split_margin`` neighbours on each side (1 for frame offsets of
+  +-1; a training with ``data.frame_offsets=(0, -3, 3)`` needs 3).
 
   With ``reuse``, an ``out_dir`` that already holds a complete dataset made with the same request (preset, seed,
   overrides, renderer version) is kept as it is (a cache). Otherwise a non-empty ``out_dir`` is refused
@@ -112,8 +115,11 @@ def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrit
   """
   out_dir = pathlib.Path(out_dir)
   config = presets.get_preset(preset, **overrides)
+  if not 0 <= split_margin < (config.frames + 1) // 2:
+    raise ValueError(f"split_margin: expected 0 <= margin < {(config.frames + 1) // 2} for {config.frames} frames "
+                     f"per sequence, got {split_margin!r}")
   request = {"preset": preset, "seed": int(seed), "overrides": dict(sorted(overrides.items())),
-             "version": RENDERER_VERSION}
+             "version": RENDERER_VERSION, **({"split_margin": split_margin} if split_margin != 1 else {})}
   manifest_path = out_dir / "manifest.json"
   if reuse and manifest_path.is_file() and not overwrite:
     try:
@@ -168,7 +174,7 @@ def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrit
           _print_progress(done, total, started)
         elif progress:
           progress(done, total)
-      lines[splits[index]] += [f"{name}\t{f}\tl" for f in range(1, config.frames - 1)]
+      lines[splits[index]] += [f"{name}\t{f}\tl" for f in range(split_margin, config.frames - split_margin)]
       records.append({"name": name, "split": splits[index], "frames": config.frames,
                       "surface": geometry.to_json(scene.surface), "texture": geometry.to_json(scene.texture),
                       "light": lighting.to_json(scene.light), "sensor": camera.to_json(scene.sensor),

@@ -1,0 +1,222 @@
+"""Accuracy studies on the built-in synthetic endoscope: does the depth net learn, and do DeLightMono's terms help?
+
+Every row of a study is a config file of ``configs/`` trained under the study's budget (the same data, resolution,
+batch, steps, frame offsets and learning rate for every row), then scored on the test split exactly as
+``delightmono evaluate`` scores it. Each finished run writes one JSON, final once written:
+``benchmarks/results/accuracy/<study>/<row>-seed<k>.json`` (config, git commit, machine, wall time, the validation
+learning curve, the test evaluation: the 7 metrics overall and per quartile of ground-truth illumination, the
+decomposition scores, pose ATE). A run that is interrupted resumes exactly from its latest checkpoint in
+``runs/accuracy/<study>/<row>-seed<k>`` when the command is given again, so a study can be spread over sittings.
+Row 0 of every table, the flat wall, predicts each test frame's median ground-truth depth everywhere.
+
+  python -m benchmarks.accuracy --study pilot [--rows NAME ...] [--seeds 0 1]   # train what is missing
+  python -m benchmarks.accuracy --table                                          # tables and figures
+"""
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+
+import delightmono_jax  # noqa: F401  (XLA flags before JAX initialises)
+import jax
+import numpy as np
+
+from delightmono_jax import config as config_lib
+from delightmono_jax.data.synthetic import render_dataset
+from delightmono_jax.eval import evaluate_cli, export
+from delightmono_jax.train import data_setup, loop
+from delightmono_jax.train.final_eval import evaluate_test_split
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "accuracy"
+RUNS = ROOT / "runs" / "accuracy"
+
+# The data, fixed before the first comparison run: the laparoscopy preset and its seed, 48 sequences (32 train /
+# 8 val / 8 test, four times the default dataset), split margin 3 for frame offsets up to +-3. The comparison
+# studies render it without sensor noise: with the preset's noise the photometric loss of the ground-truth depth is
+# within 0.2 % (offsets +-1) to 1.8 % (+-3) of a flat wall's, against 7.2 % and 32 % without noise
+# (`python -m benchmarks.photometric_signal`); the pilot study shows what that does to the baseline.
+NOISY = {"preset": "laparoscopy", "seed": 0, "split_margin": 3,
+         "overrides": {"sequences": 48, "height": 128, "width": 160}}
+NOISELESS = {**NOISY, "overrides": {**NOISY["overrides"], "shot_noise": 0.0, "read_noise": 0.0}}
+
+# The budget every row of a study trains under (config overrides, `delightmono train` syntax).
+BUDGET = ("data.height=128", "data.width=160", "train.batch_size=4", "train.log_every=25", "train.image_every=0",
+          "train.checkpoint_every=100", "train.keep_checkpoints=2", "train.evaluate_test=false")
+
+
+@dataclasses.dataclass(frozen=True)
+class Row:
+  name: str
+  config: str                          # a file in configs/
+  overrides: tuple[str, ...] = ()      # on top of the study's budget
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+  data: dict                           # NOISY or NOISELESS: render_dataset's arguments
+  rows: tuple[Row, ...]
+  seeds: tuple[int, ...]
+  overrides: tuple[str, ...]           # the study's budget on top of BUDGET
+  about: str
+
+
+def _pilot_rows(offsets_and_rates) -> tuple[Row, ...]:
+  base = ("train.max_steps=1000", "train.validate_every=250")
+  return tuple(Row(f"offsets{o}_lr{lr}", "monodepth2_r18.py",
+                   base + (f"data.frame_offsets=(0,-{o},{o})", f"optim.learning_rate={lr}"))
+               for o, lr in offsets_and_rates)
+
+
+STUDIES = {
+    "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
+                         "the baseline on the preset's noisy frames: does it learn at all?"),
+    "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),
+                   "what the Monodepth2 baseline needs to learn (frame offsets, learning rate), before any "
+                   "comparison run"),
+}
+
+
+def study_data(data: dict) -> str:
+  """A study's dataset, rendered once into the project cache."""
+  fields = data["overrides"]
+  name = (f"{data['preset']}-{fields['height']}x{fields['width']}-seq{fields['sequences']}-seed{data['seed']}"
+          + ("-noiseless" if fields.get("shot_noise") == 0 and fields.get("read_noise") == 0 else ""))
+  out = data_setup.cache_dir() / "study" / name
+  return str(render_dataset(out, preset=data["preset"], seed=data["seed"], split_margin=data["split_margin"],
+                            progress=True, reuse=True, **fields))
+
+
+def row_config(study: Study, row: Row, seed: int) -> config_lib.Config:
+  cfg = config_lib.load_config(str(ROOT / "configs" / row.config),
+                               (*BUDGET, *study.overrides, *row.overrides, f"train.seed={seed}"))
+  return dataclasses.replace(cfg, name=row.name)
+
+
+def machine() -> dict:
+  return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+          "cpus": os.cpu_count(), "python": platform.python_version(),
+          "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
+
+
+def git_commit() -> str:
+  def git(*args):
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+  commit = git("rev-parse", "HEAD") or "unknown"
+  return commit + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def learning_curve(workdir: pathlib.Path) -> tuple[list, list]:
+  """(validations, training losses) from the run's metrics.jsonl, the last record of each step winning (a resumed
+  run logs again the steps after its checkpoint)."""
+  val, train = {}, {}
+  for line in (workdir / "metrics.jsonl").read_text().splitlines():
+    record = json.loads(line)
+    if "val/loss" in record:
+      val[record["step"]] = {k: v for k, v in record.items() if k == "step" or k.startswith("val/")}
+    elif "loss" in record:
+      train[record["step"]] = {k: record[k] for k in record if k == "step" or k.startswith("loss")}
+  return [val[s] for s in sorted(val)], [train[s] for s in sorted(train)]
+
+
+def _wall_clock(workdir: pathlib.Path, seconds: float = 0.0) -> float:
+  """Adds ``seconds`` to the run's wall time over all sittings (``workdir/wall_seconds``); -> the total."""
+  file = workdir / "wall_seconds"
+  total = (float(file.read_text()) if file.is_file() else 0.0) + seconds
+  workdir.mkdir(parents=True, exist_ok=True)
+  file.write_text(f"{total:.1f}\n")
+  return total
+
+
+def run_row(name: str, study: Study, row: Row, seed: int, data: str, results=RESULTS, runs=RUNS,
+            networks=None) -> pathlib.Path:
+  """Trains (or resumes) one row and seed, scores it on the test split and writes its JSON; -> the JSON's path."""
+  out = results / name / f"{row.name}-seed{seed}.json"
+  if out.is_file():
+    print(f"{out.relative_to(results.parent)} exists: kept")
+    return out
+  cfg = row_config(study, row, seed)
+  workdir = runs / name / f"{row.name}-seed{seed}"
+  resume = (workdir / "checkpoints").is_dir() and any(p.name.isdigit() for p in (workdir / "checkpoints").iterdir())
+  print(f"\n== {name}/{row.name} seed {seed} ({'resuming' if resume else 'new'}) in {workdir}")
+  started = time.perf_counter()
+  try:
+    result = loop.train(cfg, workdir, data_path=data, resume=resume, networks=networks)
+  finally:
+    wall = _wall_clock(workdir, time.perf_counter() - started)
+  started = time.perf_counter()
+  report = evaluate_test_split(result, data)
+  eval_seconds = time.perf_counter() - started
+  validations, losses = learning_curve(workdir)
+  record = {"study": name, "row": row.name, "config_file": f"configs/{row.config}", "seed": seed,
+            "overrides": [*BUDGET, *study.overrides, *row.overrides, f"train.seed={seed}"],
+            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data}, "commit": git_commit(),
+            "machine": machine(), "steps": int(jax.device_get(result.state.step)),
+            "wall_seconds": {"training": wall, "test_evaluation": eval_seconds},
+            "skipped_steps": result.skipped_steps, "learning_curve": validations, "training_losses": losses,
+            "test": report}
+  export.write_json(out, record)
+  print(f"wrote {out}")
+  return out
+
+
+class _FlatWall:
+  """Predicts a constant disparity: the protocol's per-frame median scaling makes it each frame's median
+  ground-truth depth. Reflectance = the image and light = 1 give the decomposition scores of doing nothing."""
+
+  def __call__(self, images):
+    images = np.asarray(images, np.float32) / (255.0 if np.asarray(images).dtype == np.uint8 else 1.0)
+    ones = np.ones(images.shape[:3] + (1,), np.float32)
+    return {"disp": ones, "depth": ones, "reflectance": images, "light": ones}
+
+
+def flat_wall(name: str, study: Study, data: str, results=RESULTS) -> dict:
+  """Row 0 of a study: its test split scored for a flat wall at each frame's median depth (written once)."""
+  out = results / name / "flat_wall.json"
+  if out.is_file():
+    return json.loads(out.read_text())
+  cfg = row_config(study, study.rows[0], 0)
+  parser = argparse.ArgumentParser()
+  evaluate_cli.add_arguments(parser)
+  args = parser.parse_args(["--checkpoint", "flat wall", "--data", data, "--split", "test", "--dataset",
+                            "synthetic", "--no-pose", "--batch-size", "8"])
+  report = evaluate_cli.evaluate(args, cfg, _FlatWall())
+  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data}, "commit": git_commit(),
+            "test": report}
+  export.write_json(out, record)
+  return record
+
+
+def main(argv=None) -> int:
+  parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument("--study", choices=sorted(STUDIES), help="train and score the study's missing runs")
+  parser.add_argument("--rows", nargs="*", help="only these rows of the study")
+  parser.add_argument("--seeds", nargs="*", type=int, help="only these seeds (default: the study's)")
+  parser.add_argument("--table", action="store_true", help="tables and figures from the JSONs present")
+  args = parser.parse_args(argv)
+  if not args.study and not args.table:
+    parser.error("give --study NAME and/or --table")
+  if args.study:
+    study = STUDIES[args.study]
+    data = study_data(study.data)
+    flat_wall(args.study, study, data)
+    unknown = set(args.rows or ()) - {r.name for r in study.rows}
+    if unknown:
+      parser.error(f"--rows: {sorted(unknown)} not in study {args.study!r} ({[r.name for r in study.rows]})")
+    for seed in args.seeds if args.seeds is not None else study.seeds:
+      for row in study.rows:
+        if not args.rows or row.name in args.rows:
+          run_row(args.study, study, row, seed, data)
+  if args.table:
+    from benchmarks import accuracy_report
+    accuracy_report.write_all(RESULTS)
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,179 @@
+"""Tables and figures of the accuracy studies, from the JSONs ``benchmarks/accuracy.py`` wrote.
+
+Per study folder: ``tables.md`` (the paper's 7 columns, mean and sample standard deviation over seeds, overall
+and in the darkest quarter of ground-truth illumination; the ablation table in the layout of the paper's Table 3),
+``quartiles.png`` (abs_rel per illumination quartile for each row, bars at the seeds' mean, whiskers at their min
+and max), ``curves.png`` (validation abs_rel against steps) and, where the runs' checkpoints are still on disk,
+``qualitative.png`` (test frames: input | ground-truth depth | baseline | DeLightMono | R | L).
+"""
+import json
+import pathlib
+
+import numpy as np
+
+COLUMNS = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("rmse", "RMSE"), ("rmse_log", "RMSE log"),
+           ("a1", "δ<1.25"), ("a2", "δ<1.25²"), ("a3", "δ<1.25³"))
+TERMS = (("pe_image", "L_pe^I"), ("pe_reflectance", "L_pe^R"), ("degradation", "L_dg"),
+         ("reconstruction", "L_rec"), ("ratio", "L_ratio"))
+BASELINE, FULL = "monodepth2_r18", "delightmono_r18"
+
+
+def load_runs(folder: pathlib.Path) -> dict:
+  """row name -> list of run records (one per seed, in seed order)."""
+  rows = {}
+  for file in sorted(folder.glob("*-seed*.json")):
+    record = json.loads(file.read_text())
+    rows.setdefault(record["row"], []).append(record)
+  return {row: sorted(runs, key=lambda r: r["seed"]) for row, runs in rows.items()}
+
+
+def overall(record: dict) -> dict:
+  return record["test"]["depth"]["metrics"]
+
+
+def darkest(record: dict) -> dict:
+  """The metrics of the darkest quarter (NaN where no pixel fell into it)."""
+  return record["test"]["illumination_strata"]["bins"][0].get("metrics", dict.fromkeys(dict(COLUMNS), np.nan))
+
+
+def _cell(values) -> str:
+  values = np.asarray(values, np.float64)
+  if len(values) == 1:
+    return f"{values[0]:.4f}"
+  return f"{values.mean():.4f} ± {values.std(ddof=1):.4f}"
+
+
+def metrics_table(rows: dict, reference: dict, pick) -> str:
+  head = "| row | seeds | " + " | ".join(title for _, title in COLUMNS) + " |"
+  lines = [head, "|" + " --- |" * (len(COLUMNS) + 2)]
+  lines.append("| flat wall (median gt depth) | - | " + " | ".join(f"{pick(reference)[k]:.4f}" for k, _ in COLUMNS)
+               + " |")
+  for name, runs in rows.items():
+    lines.append(f"| {name} | {len(runs)} | " + " | ".join(_cell([pick(r)[k] for r in runs]) for k, _ in COLUMNS)
+                 + " |")
+  return "\n".join(lines)
+
+
+def ablation_table(rows: dict) -> str:
+  """The paper's Table 3: which terms are on, then Abs Rel, Sq Rel, RMSE."""
+  lines = ["| " + " | ".join(title for _, title in TERMS) + " | seeds | Abs Rel | Sq Rel | RMSE |",
+           "|" + " :-: |" * len(TERMS) + " --- | --- | --- | --- |"]
+  for name, runs in rows.items():
+    loss = runs[0]["config"]["loss"]
+    marks = " | ".join("✓" if loss[f"use_{term}"] else "" for term, _ in TERMS)
+    lines.append(f"| {marks} | {len(runs)} | " + " | ".join(_cell([overall(r)[k] for r in runs])
+                                                            for k in ("abs_rel", "sq_rel", "rmse")) + f" | <!-- {name} -->")
+  return "\n".join(lines)
+
+
+def _pyplot():
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  return plt
+
+
+def _save(plt, fig, ax, path, xlabel: str, ylabel: str) -> None:
+  ax.set_xlabel(xlabel)
+  ax.set_ylabel(ylabel)
+  ax.legend(fontsize=7)
+  fig.tight_layout()
+  fig.savefig(path, dpi=120)
+  plt.close(fig)
+
+
+def quartile_figure(rows: dict, reference: dict, path: pathlib.Path) -> None:
+  plt = _pyplot()
+  names = ["flat wall", *rows]
+  def by_quartile(record):
+    return [b.get("metrics", {}).get("abs_rel", np.nan) for b in record["test"]["illumination_strata"]["bins"]]
+
+  per_row = [[by_quartile(reference)]] + [[by_quartile(r) for r in runs] for runs in rows.values()]
+  fig, ax = plt.subplots(figsize=(8, 4))
+  width = 0.8 / len(names)
+  for i, (name, values) in enumerate(zip(names, per_row)):
+    values = np.asarray(values)
+    mean = values.mean(0)
+    err = np.stack([mean - values.min(0), values.max(0) - mean])
+    ax.bar(np.arange(4) + (i - (len(names) - 1) / 2) * width, mean, width, yerr=err, capsize=2,
+           label=f"{name} ({len(values)} seed{'s' * (len(values) > 1)})" if name != "flat wall" else name)
+  ax.set_xticks(range(4), ["q1 (darkest)", "q2", "q3", "q4 (brightest)"])
+  _save(plt, fig, ax, path, "quartile of ground-truth illumination", "abs_rel (test split)")
+
+
+def curve_figure(rows: dict, reference: dict, path: pathlib.Path) -> None:
+  plt = _pyplot()
+  fig, ax = plt.subplots(figsize=(7, 4))
+  for i, (name, runs) in enumerate(rows.items()):
+    for j, run in enumerate(runs):
+      curve = [(c["step"], c["val/abs_rel"]) for c in run["learning_curve"] if "val/abs_rel" in c]
+      if curve:
+        steps, values = zip(*curve)
+        ax.plot(steps, values, color=f"C{i}", alpha=0.9 if j == 0 else 0.5, marker=".",
+                label=name if j == 0 else None)
+  ax.axhline(overall(reference)["abs_rel"], color="k", linestyle="--", label="flat wall (test)")
+  _save(plt, fig, ax, path, "training step", "val abs_rel")
+
+
+def qualitative_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path, frames=(0, 90, 180, 270)) -> bool:
+  """input | gt depth | baseline depth | DeLightMono depth | R | L for a few test frames (seed 0's checkpoints);
+  False when a checkpoint is missing."""
+  import cv2
+  from delightmono_jax.data import build_dataset
+  from delightmono_jax.eval import export
+  from delightmono_jax.eval.inference import load_predictor
+  workdirs = [runs_dir / f"{BASELINE}-seed0", runs_dir / f"{FULL}-seed0"]
+  if not all((w / "checkpoints").is_dir() for w in workdirs):
+    return False
+  (cfg_b, base), (cfg_f, full) = load_predictor(str(workdirs[0])), load_predictor(str(workdirs[1]))
+  dataset = build_dataset("synthetic", data, "test", cfg_f.data.height, cfg_f.data.width, frame_offsets=(0,),
+                          augment=False, ground_truth=True)
+  rows = []
+  for index in frames:
+    sample = dataset[index % len(dataset)]
+    image = np.asarray(sample["images"][0])[None]
+    gt = np.asarray(sample["depth_gt"])
+    out_b, out_f = base(image), full(image)
+    valid = gt > 0
+    scale = lambda depth: depth[0, ..., 0] * np.median(gt[valid]) / np.median(depth[0, ..., 0][valid])  # noqa: E731
+    depths = [np.where(valid, gt, 0), scale(out_b["depth"]), scale(out_f["depth"])]
+    lo, hi = np.percentile(gt[valid], [2, 98])
+    coloured = [cv2.applyColorMap(np.round(255 * np.clip((1 / np.maximum(d, 1e-6) - 1 / hi) / (1 / lo - 1 / hi), 0, 1))
+                                  .astype(np.uint8), export.COLORMAP) for d in depths]  # one scale for all three
+    tiles = [export.to_bgr8(image[0] / 255.0 if image.dtype == np.uint8 else image[0]), *coloured,
+             export.to_bgr8(out_f["reflectance"][0]), export.to_bgr8(np.repeat(out_f["light"][0], 3, -1))]
+    rows.append(np.concatenate([cv2.resize(t, (cfg_f.data.width, cfg_f.data.height)) for t in tiles], axis=1))
+  cv2.imwrite(str(path), np.concatenate(rows, axis=0))
+  return True
+
+
+def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | None = None) -> str:
+  rows = load_runs(folder)
+  if not rows:
+    return ""
+  if folder.name == "ablations":  # the table's first and last rows are the main study's
+    main = load_runs(folder.parent / "main")
+    rows.update({name: main[name] for name in (BASELINE, FULL) if name in main})
+  order = sorted(rows, key=lambda n: (n != BASELINE, n == FULL, n))
+  rows = {name: rows[name] for name in order}
+  text = [f"## {folder.name}", "", "Test split, overall:", "", metrics_table(rows, reference, overall), "",
+          "Darkest quarter of ground-truth illumination:", "",
+          metrics_table(rows, reference, lambda r: darkest(r)), ""]
+  if folder.name == "ablations":
+    text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
+  quartile_figure(rows, reference, folder / "quartiles.png")
+  curve_figure(rows, reference, folder / "curves.png")
+  text += ["![abs_rel per illumination quartile](quartiles.png)", "", "![validation curves](curves.png)", ""]
+  if runs_dir is not None and qualitative_figure(runs_dir / folder.name, reference["data"]["path"],
+                                                  folder / "qualitative.png"):
+    text += ["![test frames: input, gt depth, baseline, DeLightMono, R, L](qualitative.png)", ""]
+  (folder / "tables.md").write_text("\n".join(text))
+  return "\n".join(text)
+
+
+def write_all(results: pathlib.Path, runs_dir: pathlib.Path | None = None) -> None:
+  for folder in sorted(p for p in results.iterdir() if (p / "flat_wall.json").is_file()):
+    text = write_study(folder, json.loads((folder / "flat_wall.json").read_text()), runs_dir)
+    if text:
+      print(text)
+      print(f"(written to {folder / 'tables.md'})\n")

@@ -1,0 +1,65 @@
+"""benchmarks/accuracy.py end to end on a tiny dataset: a run's JSON, its exact resume, the flat-wall row, tables."""
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks import accuracy, accuracy_report
+from tests import data_trees
+
+TINY = ("data.height=32", "data.width=32", "train.batch_size=2", "train.max_steps=4", "train.validate_every=2",
+        "train.checkpoint_every=2", "train.val_max_batches=1", "train.log_every=1")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+  return str(data_trees.make_synthetic(str(tmp_path_factory.mktemp("synthetic")), sequences=2, frames=8, height=32,
+                                       width=32))
+
+
+def _study(*overrides):
+  return accuracy.Study(accuracy.NOISELESS, (accuracy.Row("monodepth2_r18", "monodepth2_r18.py"),), (0,),
+                        TINY + overrides, "test")
+
+
+def test_flat_wall_row_is_the_median_depth_everywhere(dataset, tmp_path):
+  record = accuracy.flat_wall("s", _study(), dataset, results=tmp_path)
+  # data_trees' depth is constant per frame: a flat wall at the median is exact
+  assert record["test"]["depth"]["metrics"]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+  assert json.loads((tmp_path / "s" / "flat_wall.json").read_text())["row"] == "flat_wall"
+
+
+@pytest.mark.slow
+def test_an_interrupted_study_run_resumes_writes_its_json_once_and_tables_follow(dataset, tmp_path, monkeypatch):
+  study = _study()
+  results, runs = tmp_path / "results", tmp_path / "runs"
+  progress = accuracy.loop.Logger.progress
+
+  def interrupt_at_step_3(self, step, *args):
+    if step == 3:
+      raise KeyboardInterrupt
+    progress(self, step, *args)
+
+  monkeypatch.setattr(accuracy.loop.Logger, "progress", interrupt_at_step_3)
+  with pytest.raises(KeyboardInterrupt):
+    accuracy.run_row("s", study, study.rows[0], 0, dataset, results, runs)
+  assert not (results / "s").exists() and (runs / "s" / "monodepth2_r18-seed0" / "checkpoints" / "3").is_dir()
+  monkeypatch.setattr(accuracy.loop.Logger, "progress", progress)
+  path = accuracy.run_row("s", study, study.rows[0], 0, dataset, results, runs)
+  record = json.loads(path.read_text())
+  assert record["steps"] == 4 and record["seed"] == 0 and record["config"]["train"]["max_steps"] == 4
+  assert [c["step"] for c in record["learning_curve"]] == [2, 4]
+  assert [c["step"] for c in record["training_losses"]] == [1, 2, 3, 4]
+  assert set(record["test"]["depth"]["metrics"]) == {"abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"}
+  assert len(record["test"]["illumination_strata"]["bins"]) == 4 and "pose" in record["test"]
+  assert record["wall_seconds"]["training"] > 0
+  # the same command again keeps the finished run's JSON as it is
+  before = path.read_bytes()
+  accuracy.run_row("s", study, study.rows[0], 0, dataset, results, runs)
+  assert path.read_bytes() == before
+  accuracy.flat_wall("s", study, dataset, results=results)
+  accuracy_report.write_all(results)
+  tables = (results / "s" / "tables.md").read_text()
+  abs_rel = record["test"]["depth"]["metrics"]["abs_rel"]
+  assert np.isfinite(abs_rel) and f"| monodepth2_r18 | 1 | {abs_rel:.4f} |" in tables and "flat wall" in tables
+  assert (results / "s" / "quartiles.png").stat().st_size > 0 and (results / "s" / "curves.png").is_file()
