@@ -177,8 +177,12 @@ def test_evaluate_matches_depth_eval_and_writes_reports(tmp_path, model, capsys)
     assert report["depth"]["metrics"][name] == pytest.approx(value, rel=1e-5)
   assert report["depth"]["protocol"]["name"] == "synthetic" and report["depth"]["num_frames"] == 3
   assert len(report["illumination_strata"]["bins"]) == 4 and report["decomposition"]["num_frames"] == 3
+  # the flat-wall reference: each frame's median gt depth everywhere, by an independent numpy computation
+  wall = np.mean([np.mean(np.abs(g[g > 0] - np.median(g[g > 0])) / g[g > 0]) for g in gts])
+  assert report["flat_wall"]["metrics"]["abs_rel"] == pytest.approx(wall, rel=1e-5)
   printed = capsys.readouterr().out
   assert "protocol synthetic" in printed and "abs_rel" in printed and "3 evaluated, 0 dropped" in printed
+  assert f"a flat wall at the median depth: abs_rel {wall:.4f}" in printed
   saved = json.loads((tmp_path / "report.json").read_text())
   assert saved["depth"]["metrics"] == report["depth"]["metrics"]
   lines = (tmp_path / "report.csv").read_text().splitlines()

@@ -2,6 +2,7 @@
 import json
 import math
 import os
+import threading
 import zipfile
 
 import cv2
@@ -40,12 +41,19 @@ def read_depth_png(path: str, scale: float = 1.0) -> np.ndarray:
   return depth.astype(np.float32) / scale
 
 
-def read_npy(path: str, what: str = "array file") -> np.ndarray:
+# CPython 3.11 before 3.11.8 can fail ast parsing when threads parse at the same time ("SystemError: AST constructor
+# recursion depth mismatch", cpython#106905), and numpy parses every .npy header with ast.literal_eval; the loaders
+# read from several threads, so every array file is read under this lock (headers are tiny, the wait is short).
+_NUMPY_READ_LOCK = threading.Lock()
+
+
+def read_npy(path: str, what: str = "array file", mmap_mode=None) -> np.ndarray:
   """A ``.npy`` file (no pickles); a missing or unreadable one raises naming it."""
   if not os.path.isfile(path):
     raise FileNotFoundError(f"{what} {path!r} does not exist")
   try:
-    return np.load(path, allow_pickle=False)
+    with _NUMPY_READ_LOCK:
+      return np.load(path, allow_pickle=False, mmap_mode=mmap_mode)
   except (OSError, ValueError, EOFError) as e:
     raise ValueError(f"{what} {path!r} cannot be read as a .npy array ({e})") from e
 
@@ -55,7 +63,7 @@ def read_npz(path: str, keys, what: str = "array file") -> dict:
   if not os.path.isfile(path):
     raise FileNotFoundError(f"{what} {path!r} does not exist")
   try:
-    with np.load(path, allow_pickle=False) as data:
+    with _NUMPY_READ_LOCK, np.load(path, allow_pickle=False) as data:
       missing = [k for k in keys if k not in data.files]
       if missing:
         raise ValueError(f"{what} {path!r} has no key {missing[0]!r} (keys: {', '.join(data.files) or 'none'})")

@@ -39,6 +39,6 @@ class SyntheticDataset(SplitDataset):
       gt["illumination_gt"] = maps["illumination"].astype(np.float32)
     poses_path = os.path.join(self.root, seq, "poses.npy")
     if os.path.isfile(poses_path):
-      poses = np.load(poses_path, mmap_mode="r")
+      poses = image_io.read_npy(poses_path, "ground-truth poses", mmap_mode="r")
       gt["pose_gt"] = np.stack([poses[n + o] for o in self.frame_offsets]).astype(np.float32)
     return gt

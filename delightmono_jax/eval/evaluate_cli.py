@@ -92,6 +92,8 @@ def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: infere
     report["decomposition"] = decomposition.decomposition_scores(frames["reflectance"], frames["albedo"],
                                                                  frames["light"], frames["illumination"])
   print(result.table())
+  if protocol.scaling == "median":
+    report["flat_wall"] = flat_wall_reference(frames, protocol, result)
   print(f"by illumination quartile ({strata['source']}):")
   for b, entry in enumerate(strata["bins"]):
     if "metrics" in entry:
@@ -109,6 +111,16 @@ def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: infere
       report["pose"]["tum_files"] = trajectories.write_trajectories(f"{args.out}_trajectories", runs)
     write_reports(args.out, report, result)
   return report
+
+
+def flat_wall_reference(frames: dict, protocol: protocols.Protocol, result: depth_eval.DepthResult) -> dict:
+  """The same frames scored for a flat wall (a constant disparity, so the protocol's median scaling puts it at
+  the median ground-truth depth): the floor that a depth net must beat to have learnt any shape. Printed."""
+  flat = depth_eval.evaluate_depth(frames["gt"], [np.ones(np.shape(d), np.float32) for d in frames["disp"]],
+                                   protocol, frames["sequence"])
+  print(f"reference, a flat wall at the median depth: abs_rel {flat.metrics['abs_rel']:.4f} (this model "
+        f"{result.metrics['abs_rel']:.4f}, {result.metrics['abs_rel'] / flat.metrics['abs_rel']:.2f} x the wall's)")
+  return {"metrics": flat.metrics, "ci95": {k: list(v) for k, v in flat.ci95.items()}}
 
 
 def pose_runs(args, cfg, kind: str, dataset, pose_predictor) -> list:
