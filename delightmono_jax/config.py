@@ -57,6 +57,8 @@ class LossConfig:
   ratio_hi: float = 95.0
   ratio_lo: float = 20.0
   ratio_eps: float = 1e-3
+  mask_saturated: bool = False        # the photometric terms leave out pixels whose brightest channel reaches
+  saturation_threshold: float = 0.98  # this value (specular highlights), in the target and in each source
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,6 +269,7 @@ def _rules() -> dict:
       "loss.center_range": _at_least(1.0),
       "loss.ratio_hi": _between(0.0, 100.0), "loss.ratio_lo": _between(0.0, 100.0),
       "loss.ratio_eps": (lambda v: v > 0, "> 0"),
+      "loss.saturation_threshold": (lambda v: 0 < v <= 1, "in (0, 1]"),
       "optim.learning_rate": (lambda v: v > 0, "> 0"),
       "optim.b1": (lambda v: 0 <= v < 1, "in [0, 1)"), "optim.b2": (lambda v: 0 <= v < 1, "in [0, 1)"),
       "optim.decay_factor": (lambda v: 0 < v <= 1, "in (0, 1]"),

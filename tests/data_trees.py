@@ -128,3 +128,38 @@ def make_video(path, frames=5, height=32, width=48):
   writer.release()
   write_intrinsics(os.path.join(os.path.dirname(path), "intrinsics.json"), width, height)
   return path
+
+
+def scope_disc(height, width, radius) -> np.ndarray:
+  """bool [H, W]: a circular field of view centred in the frame (cut by its top and bottom when 2 r > H)."""
+  v, u = np.mgrid[:height, :width]
+  return (u - (width - 1) / 2) ** 2 + (v - (height - 1) / 2) ** 2 <= radius ** 2
+
+
+def scope_frames(frames=8, height=96, width=128, radius=56, seed=0):
+  """A scope's view: moving texture inside ``scope_disc`` (with a patch of tissue that is always dark), a black
+  border with compression-like noise and a bright overlay in a corner. -> (uint8 RGB [N, H, W, 3], the disc)."""
+  rng = np.random.default_rng(seed)
+  disc = scope_disc(height, width, radius)
+  overlay = np.zeros_like(disc)
+  overlay[1:6, 1:7] = True                                          # 5x6: an opening does not remove it
+  overlay &= ~scope_disc(height, width, radius + 3)
+  texture = cv2.GaussianBlur(rng.uniform(40, 230, (height, width + 4 * frames, 3)).astype(np.float32), (0, 0), 2)
+  out = []
+  for n in range(frames):
+    frame = texture[:, 4 * n:4 * n + width].copy()
+    frame[height // 2 - 4:height // 2 + 4, width // 2 - 6:width // 2 + 6] = 5.0     # dark, but inside the view
+    frame[~disc] = rng.integers(0, 6, (int((~disc).sum()), 3))
+    frame[overlay] = 255.0                                                          # an overlay in the border
+    out.append(np.clip(frame, 0, 255).astype(np.uint8))
+  return np.stack(out), disc
+
+
+def write_lossless_video(path, frames) -> str:
+  """uint8 RGB frames -> an FFV1 .avi (lossless, so tests can compare pixels)."""
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"FFV1"), 10, (frames.shape[2], frames.shape[1]))
+  for frame in frames:
+    writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+  writer.release()
+  return path

@@ -442,6 +442,11 @@ def test_bad_synthetic_ground_truth_and_missing_split(capsys, tmp_path, trained,
     ({"cx": 2.5}, r"cx=2.5, cy=0.5 lie outside the image"),
     ({"width": 64, "height": 64, "fx": 1.0}, r"video .* has 32x48 frames, but intrinsics file .* measured at 64x64"),
     ({"fx": 0.3}, r"fx / fy in pixels is 0.45 \(expected about 1"),
+    ({"fx": "0.8"}, r"field 'fx' must be a number, got '0.8'"),
+    ({"cy": True}, r"field 'cy' must be a number, got True"),
+    ({"width": 48.5}, r"field 'width' must be a whole number of pixels > 0, got 48.5"),
+    ({"height": -32}, r"field 'height' must be a whole number of pixels > 0, got -32"),
+    ({"normalized": "no"}, r"field 'normalized' must be true or false, got 'no'"),
 ])
 def test_bad_intrinsics_are_refused_by_prepare_video(capsys, tmp_path, change, pattern):
   video = data_trees.make_video(str(tmp_path / "in" / "clip.avi"), frames=3, height=32, width=48)
@@ -450,6 +455,23 @@ def test_bad_intrinsics_are_refused_by_prepare_video(capsys, tmp_path, change, p
   intrinsics.write_text(json.dumps(values))
   refused(capsys, ["prepare", "video", "--video", video, "--intrinsics", intrinsics, "--out", tmp_path / "out"],
           pattern, unchanged=[tmp_path / "in"])
+  assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("flags, pattern", [
+    ([], r"needs the camera: --intrinsics FILE \(a calibration\), or --fov-deg DEG .* or --focal-px PX"),
+    (["--fov-deg", "70", "--focal-px", "300"], r"give one of --intrinsics, --fov-deg, --focal-px \(got --fov-deg, "
+                                               r"--focal-px\)"),
+    (["--fov-deg", "180"], r"--fov-deg 180: expected a horizontal field of view between 0 and 180 degrees"),
+    (["--fov-deg", "nan"], r"--fov-deg nan: expected"),
+    (["--focal-px", "-3"], r"--focal-px -3: expected a focal length > 0"),
+    (["--focal-px", "1"], r"--focal-px 1 gives an implausible camera for the 48x32 frames: normalised fx=0.0208"),
+    (["--fov-deg", "60", "--mask", "nosuch.png"], r"mask file 'nosuch.png' does not exist"),
+])
+def test_prepare_video_without_a_calibration_checks_what_it_assumes(capsys, tmp_path, flags, pattern):
+  video = data_trees.make_video(str(tmp_path / "in" / "clip.avi"), frames=3, height=32, width=48)
+  refused(capsys, ["prepare", "video", "--video", video, "--out", tmp_path / "out", *flags], pattern,
+          unchanged=[tmp_path / "in"])
   assert not (tmp_path / "out").exists()
 
 
@@ -464,7 +486,7 @@ def test_prepare_video_refuses_a_non_empty_folder_and_overwrite_replaces_only_fr
   refused(capsys, argv, r"--out .* is not empty \(3 entries.*pass --overwrite", unchanged=[out])
   assert main(argv + ["--overwrite"]) == 0
   assert sorted(p.name for p in out.iterdir()) == ["000000.png", "000001.png", "000002.png", "000003.png",
-                                                   "intrinsics.json", "notes.txt"]
+                                                   "intrinsics.json", "mask.png", "notes.txt"]
   assert cv2.imread(str(out / "000000.png")).shape == (32, 48, 3)
 
 

@@ -129,8 +129,8 @@ def test_predict_writes_every_file_and_the_models_depth(trained, direct, tmp_pat
   image_io.write_intrinsics_json(str(folder / "intrinsics.json"),
                                  np.array([[0.8, 0, 0.5], [0, 1.0, 0.5], [0, 0, 1]]), SIZE, SIZE)
   out = tmp_path / "out"
-  assert cli.main(["predict", "--checkpoint", str(workdir), "--input", str(folder), "--out", str(out), "--ply",
-                   "--batch-size", "2"]) == 0
+  assert cli.main(["predict", "--checkpoint", str(workdir), "--input", str(folder), "--out", str(out),
+                   "--outputs", "depth,reflectance,illumination,ply", "--batch-size", "2"]) == 0
   expected = direct[0](frames)
   for i in range(3):
     for sub, ext in (("depth_png", "png"), ("depth_color", "png"), ("reflectance", "png"), ("illumination", "png"),

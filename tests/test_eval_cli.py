@@ -41,34 +41,88 @@ def parse(argv):
   return parser.parse_args(["--checkpoint", "injected", *argv])
 
 
-def test_predict_folder_writes_every_file_and_the_models_depth(tmp_path, model):
+def _upsampled_depth(disp, height, width):
+  """Monodepth2's test_simple.py: the disparity resized bilinearly (half-pixel centres, no antialiasing), then
+  inverted; here with jax.image.resize, an implementation independent of predict's."""
+  return 1.0 / np.asarray(jax.image.resize(disp, (height, width, 1), "linear", antialias=False))[..., 0]
+
+
+def test_predict_folder_writes_every_file_at_the_inputs_resolution(tmp_path, model):
   cfg, _, predictor = model
   folder = frames_folder(tmp_path / "frames")
   out = tmp_path / "out"
-  assert predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--ply", "--video-out",
-                                    "--batch-size", "3"]), cfg, predictor) == 0
+  assert predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--video-out", "--batch-size", "3",
+                                    "--outputs", "depth,reflectance,illumination,ply"]), cfg, predictor) == 0
   names = ["000000", "000001", "000002"]
   for sub, ext in (("depth", "npy"), ("depth_png", "png"), ("depth_color", "png"), ("reflectance", "png"),
-                   ("illumination", "png"), ("ply", "ply")):
+                   ("illumination", "png"), ("ply", "ply"), ("montage", "png")):
     assert sorted(os.listdir(out / sub)) == [f"{n}.{ext}" for n in names], sub
-  assert (out / "COMPLETE").is_file() and (out / "side_by_side.mp4").stat().st_size > 0
+  assert (out / "COMPLETE").is_file() and (out / "montage.mp4").stat().st_size > 0
   assert not [p for p in tmp_path.iterdir() if ".partial" in p.name]
-  frames = np.stack([image_io.resize(image_io.read_rgb(str(folder / f"{n}.png")), HEIGHT, WIDTH) for n in names])
-  expected = predictor(frames)
+  originals = [image_io.read_rgb(str(folder / f"{n}.png")) for n in names]
+  expected = predictor(np.stack([image_io.resize(f, HEIGHT, WIDTH) for f in originals]))
   for i, name in enumerate(names):
     depth = np.load(out / "depth" / f"{name}.npy")
-    assert depth.dtype == np.float32 and depth.shape == (HEIGHT, WIDTH)
-    np.testing.assert_allclose(depth, expected["depth"][i, ..., 0], rtol=1e-5)
+    assert depth.dtype == np.float32 and depth.shape == (48, 60)
+    np.testing.assert_allclose(depth, _upsampled_depth(expected["disp"][i], 48, 60), rtol=1e-4)
     png = cv2.imread(str(out / "depth_png" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
     np.testing.assert_array_equal(png, export.depth_png(depth))
     points, colours = export.read_ply(out / "ply" / f"{name}.ply")
-    assert points.shape == (HEIGHT * WIDTH, 3)
+    assert points.shape == (48 * 60, 3)
     np.testing.assert_allclose(points[:, 2], depth.ravel(), rtol=1e-5)
-    np.testing.assert_array_equal(colours, frames[i].reshape(-1, 3))
+    np.testing.assert_array_equal(colours, originals[i].reshape(-1, 3))
+    assert cv2.imread(str(out / "reflectance" / f"{name}.png")).shape == (48, 60, 3)
+    assert cv2.imread(str(out / "montage" / f"{name}.png")).shape == (48, 4 * 60, 3)
   meta = json.loads((out / "predict.json").read_text())
   assert meta["num_frames"] == 3 and meta["scale"]["mode"] == "none" and meta["depth_png_scale"] == 256.0
-  video = cv2.VideoCapture(str(out / "side_by_side.mp4"))
-  assert int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 2 * WIDTH and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+  assert meta["resolution"] == [48, 60] and meta["model_resolution"] == [HEIGHT, WIDTH]
+  assert meta["outputs"] == ["depth", "reflectance", "illumination", "ply"] and meta["field_of_view"]["coverage"] == 1
+  video = cv2.VideoCapture(str(out / "montage.mp4"))
+  assert int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 4 * 60 and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+
+
+def test_predict_at_the_models_resolution_and_depth_alone(tmp_path, model):
+  cfg, variables, predictor = model
+  folder = frames_folder(tmp_path / "frames")
+  out = tmp_path / "out"
+  depth_only = inference.make_predictor(cfg, variables, outputs=("depth",))
+  frames = np.stack([image_io.resize(image_io.read_rgb(str(folder / f"{i:06d}.png")), HEIGHT, WIDTH)
+                     for i in range(3)])
+  assert set(depth_only(frames)) == {"disp", "depth"}
+  assert predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--model-res"]), cfg, depth_only) == 0
+  assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["depth", "depth_color", "depth_png", "montage"]
+  expected = predictor(frames)["depth"]
+  for i in range(3):
+    np.testing.assert_allclose(np.load(out / "depth" / f"{i:06d}.npy"), expected[i, ..., 0], rtol=1e-5)
+  assert cv2.imread(str(out / "montage" / "000000.png")).shape == (HEIGHT, 2 * WIDTH, 3)
+  assert predict_cli.model_outputs(predict_cli.parse_outputs("ply,depth,illumination")) == ("depth", "illumination")
+
+
+def test_predict_leaves_what_lies_outside_the_field_of_view_invalid(tmp_path, model, capsys):
+  from tests import data_trees
+  cfg, _, predictor = model
+  scope, disc = data_trees.scope_frames(3, 48, 64, 28)
+  folder = tmp_path / "scope"
+  for i, frame in enumerate(scope):
+    image_io.write_rgb(str(folder / f"{i:06d}.png"), frame)
+  out = tmp_path / "out"
+  assert predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--outputs",
+                                    "depth,reflectance,illumination", "--batch-size", "2"]), cfg, predictor) == 0
+  assert "field of view (estimated from the frames of" in capsys.readouterr().err
+  from delightmono_jax.data import fov_mask
+  inside = fov_mask.estimate(iter(scope), "frames")
+  assert (inside != disc).any() and not (inside & ~disc).any()
+  for i in range(3):
+    depth = np.load(out / "depth" / f"{i:06d}.npy")
+    assert np.isnan(depth[~inside]).all() and np.isfinite(depth[inside]).all() and (depth[inside] > 0).all()
+    png = cv2.imread(str(out / "depth_png" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+    assert (png[~inside] == 0).all() and (png[inside] > 0).all()
+    for sub in ("depth_color", "reflectance", "illumination"):
+      image = cv2.imread(str(out / sub / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+      assert (image[~inside] == 0).all() and image[inside].any(), sub
+  fov_mask.write(str(folder / "mask.png"), np.ones((48, 64), bool))   # a mask file replaces the estimate
+  assert predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o2")]), cfg, predictor) == 0
+  assert np.isfinite(np.load(tmp_path / "o2" / "depth" / "000000.npy")).all()
 
 
 def test_predict_video_with_fixed_and_median_gt_scales(tmp_path, model):
@@ -115,8 +169,14 @@ def test_bad_inputs_give_clear_errors(tmp_path, model):
   with pytest.raises(ValueError, match="cannot be opened"):
     predict_cli.predict(parse(["--input", str(bad_video), "--out", str(tmp_path / "o1")]), cfg, predictor)
   folder = frames_folder(tmp_path / "noK", intrinsics=False)
-  with pytest.raises(FileNotFoundError, match="--ply needs camera intrinsics"):
-    predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o2"), "--ply"]), cfg, predictor)
+  with pytest.raises(FileNotFoundError, match="--outputs ply needs camera intrinsics"):
+    predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o2"), "--outputs", "depth,ply"]), cfg,
+                        predictor)
+  for outputs, message in (("depth,mesh", "expected a comma-separated list of depth, reflectance"),
+                           ("ply", "ply is made from the depth"), ("", "expected a comma-separated list")):
+    with pytest.raises(ValueError, match=message):
+      predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o2"), "--outputs", outputs]), cfg,
+                          predictor)
   for scale, message in (("fixed=-1", "fixed=F"), ("median-gt", "--gt-depth"), ("big", "expected none")):
     with pytest.raises(ValueError, match=message):
       predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o3"), "--scale", scale]), cfg,
@@ -189,3 +249,37 @@ def test_evaluate_matches_depth_eval_and_writes_reports(tmp_path, model, capsys)
   assert lines[0] == "row,abs_rel,sq_rel,rmse,rmse_log,a1,a2,a3,num_frames,protocol"
   assert [line.split(",")[0] for line in lines[1:]] == ["mean", "ci95_lo", "ci95_hi", "illumination_q1",
                                                         "illumination_q2", "illumination_q3", "illumination_q4"]
+
+
+def test_evaluate_scores_a_frame_folder_inside_its_field_of_view(tmp_path, model):
+  """A user's folder with sparse depth for two frames: median scaling, the pixels outside the field of view left
+  out even where the depth file has values there."""
+  from delightmono_jax.data import fov_mask
+  from delightmono_jax.eval import depth_eval, evaluate_cli, protocols
+  from tests import data_trees
+  cfg, _, predictor = model
+  scope, disc = data_trees.scope_frames(4, 48, 64, 28)
+  root = tmp_path / "frames"
+  for n in range(4):
+    image_io.write_rgb(str(root / f"{n:06d}.png"), scope[n])
+  data_trees.write_intrinsics(str(root / "intrinsics.json"), 64, 48)
+  rng = np.random.default_rng(4)
+  (root / "depth").mkdir()
+  gts = {}
+  for n in (1, 2):
+    gt = np.where(rng.uniform(size=(48, 64)) < 0.3, rng.uniform(20, 120, (48, 64)), 0.0).astype(np.float32)
+    np.save(root / "depth" / f"{n:06d}.npy", gt)
+    gts[n] = gt
+  parser = argparse.ArgumentParser()
+  evaluate_cli.add_arguments(parser)
+  args = parser.parse_args(["--checkpoint", "injected", "--data", str(root), "--dataset", "folder", "--batch-size",
+                            "2"])
+  report = evaluate_cli.evaluate(args, cfg, predictor)
+  fov = fov_mask.estimate(iter(scope), "frames")
+  assert (gts[1][~fov] > 0).any()                     # the depth files do have values outside the view
+  images = np.stack([image_io.resize(scope[n], HEIGHT, WIDTH) for n in (1, 2)])
+  expected = depth_eval.evaluate_depth([np.where(fov, gts[n], 0.0) for n in (1, 2)], list(predictor(images)["disp"]),
+                                       protocols.get_protocol("scared_af"))
+  assert report["depth"]["num_frames"] == 2 and report["depth"]["protocol"]["name"] == "scared_af"
+  for name, value in expected.metrics.items():
+    assert report["depth"]["metrics"][name] == pytest.approx(value, rel=1e-5)

@@ -14,15 +14,16 @@ def build_dataset(kind: str, path: str, split: str, height: int, width: int, fra
   """``kind`` in synthetic | scared | hamlyn | folder; ``path`` the dataset root (folder: frames or a video).
 
   ``split`` names ``path/splits/{split}_files.txt`` (ignored by folder). ``ground_truth`` (default: every split
-  but ``train``) loads depth/albedo/illumination/pose where the dataset has them. ``kwargs`` go to the class
-  (folder: ``intrinsics_file``).
+  but ``train``) loads depth/albedo/illumination/pose where the dataset has them (folder: then the samples are the
+  frames with a depth file, where there are any). ``kwargs`` go to the class (folder: ``intrinsics_file``).
   """
   if kind not in KINDS:
     raise ValueError(f"dataset kind {kind!r} is unknown; expected one of {', '.join(KINDS)}")
   if not path:
     raise ValueError(f"dataset path is empty for kind {kind!r}; give the prepared dataset's folder")
-  if kind == "folder":
-    return FolderDataset(path, height, width, frame_offsets, augment, skip_bad=skip_bad, **kwargs)
   if ground_truth is None:
     ground_truth = split != "train"
+  if kind == "folder":
+    return FolderDataset(path, height, width, frame_offsets, augment, skip_bad=skip_bad, ground_truth=ground_truth,
+                         **kwargs)
   return KINDS[kind](path, split, height, width, frame_offsets, augment, ground_truth, skip_bad, **kwargs)

@@ -11,6 +11,8 @@ import numpy as np
 from delightmono_jax.data import intrinsics
 
 _INTRINSICS_FIELDS = ("fx", "fy", "cx", "cy", "width", "height")
+DEPTH_PNG_SCALE = 256.0   # 16-bit depth PNGs hold round(256 * depth), 0 = invalid
+DEPTH_EXTENSIONS = (".npy", ".png")
 
 
 def read_rgb(path: str, where: str = "") -> np.ndarray:
@@ -39,6 +41,20 @@ def read_depth_png(path: str, scale: float = 1.0) -> np.ndarray:
   if depth is None or depth.ndim != 2:
     raise ValueError(f"depth map {path!r} is not a single-channel image")
   return depth.astype(np.float32) / scale
+
+
+def read_depth_file(stem: str) -> np.ndarray:
+  """A per-frame depth map ``STEM.npy`` (float, any unit) or ``STEM.png`` (uint16 at ``DEPTH_PNG_SCALE`` per unit)
+  -> float32 ``[H, W]`` with every invalid value (0, negative, NaN, inf) as 0; sparse maps are fine."""
+  if os.path.isfile(stem + ".npy"):
+    depth = read_npy(stem + ".npy", "ground-truth depth")
+    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
+      raise ValueError(f"ground-truth depth {stem + '.npy'!r} has shape {depth.shape} and dtype {depth.dtype}, "
+                       "expected a 2-D array of numbers [H, W]")
+  else:
+    depth = read_depth_png(stem + ".png", DEPTH_PNG_SCALE)
+  depth = depth.astype(np.float32)
+  return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
 
 
 # CPython 3.11 before 3.11.8 can fail ast parsing when threads parse at the same time ("SystemError: AST constructor
@@ -93,6 +109,16 @@ def resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
   return cv2.resize(image, (width, height), interpolation=interpolation)
 
 
+def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
+  """bool ``[h, w]`` -> bool ``[height, width]``: a pixel is inside where every pixel under it was (area
+  interpolation when shrinking, nearest when enlarging)."""
+  h, w = mask.shape
+  if (h, w) == (height, width):
+    return mask
+  interpolation = cv2.INTER_AREA if height <= h and width <= w else cv2.INTER_NEAREST
+  return cv2.resize(mask.astype(np.uint8) * 255, (width, height), interpolation=interpolation) == 255
+
+
 def read_intrinsics_json(path: str):
   """``intrinsics.json`` -> (K normalised float32 [3, 3], (height, width) it was measured at).
 
@@ -110,12 +136,16 @@ def read_intrinsics_json(path: str):
   if missing:
     raise ValueError(f"intrinsics file {path!r}: missing field(s) {', '.join(missing)}; expected "
                      f"{{\"fx\", \"fy\", \"cx\", \"cy\"}} (normalised by width/height) and \"width\", \"height\"")
-  try:
-    values = {k: float(data[k]) for k in _INTRINSICS_FIELDS}
-  except (TypeError, ValueError) as e:
-    raise ValueError(f"intrinsics file {path!r}: fields {_INTRINSICS_FIELDS} must be numbers, got {data}") from e
-  if not all(math.isfinite(values[k]) for k in ("width", "height")) or values["height"] <= 0 or values["width"] <= 0:
-    raise ValueError(f"intrinsics file {path!r}: width, height must be positive numbers, got {data}")
+  for key in _INTRINSICS_FIELDS:
+    if isinstance(data[key], bool) or not isinstance(data[key], (int, float)):
+      raise ValueError(f"intrinsics file {path!r}: field {key!r} must be a number, got {data[key]!r}")
+  for key in ("width", "height"):
+    if not (math.isfinite(data[key]) and data[key] > 0 and float(data[key]).is_integer()):
+      raise ValueError(f"intrinsics file {path!r}: field {key!r} must be a whole number of pixels > 0, got "
+                       f"{data[key]!r}")
+  if not isinstance(data.get("normalized", True), bool):
+    raise ValueError(f"intrinsics file {path!r}: field 'normalized' must be true or false, got {data['normalized']!r}")
+  values = {k: float(data[k]) for k in _INTRINSICS_FIELDS}
   height, width = int(values["height"]), int(values["width"])
   k = intrinsics.matrix(values["fx"], values["fy"], values["cx"], values["cy"])
   if data.get("normalized", True) is False:

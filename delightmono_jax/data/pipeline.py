@@ -5,7 +5,7 @@ Training: ``range(len) -> shard by JAX process -> seed -> shuffle -> random_map(
 ``mp_prefetch`` (worker processes). Each epoch reshuffles and redraws augmentations (grain folds the epoch into
 the seeds), every draw is a function of (seed, epoch, position), so ``get_state``/``set_state`` resume exactly.
 Batches hold uint8 ``images``/``images_aug`` [B, F, H, W, 3] (converted to float on the device), float32
-``K`` [B, 3, 3] and int64 ``index`` [B].
+``K`` [B, 3, 3], uint8 ``fov_mask`` [B, H, W, 1] and int64 ``index`` [B].
 """
 import logging
 
@@ -13,7 +13,7 @@ import grain
 import numpy as np
 
 _log = logging.getLogger(__name__)
-TRAIN_KEYS = ("images", "images_aug", "K", "index")
+TRAIN_KEYS = ("images", "images_aug", "K", "fov_mask", "index")
 
 
 def _process(shard_by_process: bool, process_index, process_count) -> tuple[int, int]:

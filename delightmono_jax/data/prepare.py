@@ -6,7 +6,7 @@ image_02/data/{i+1:010d}.png`` (left view), split files, and ``OUT/splits/gt_dep
 split's frames, in split order). Keyframes of datasets 8 and 9 are shifted by one as the community does.
 Hamlyn: ``RAW/rectifiedNN/{image01,image02,depth01}/NAME`` + ``intrinsics.txt`` (3x3 pixels) -> ``OUT/rectifiedNN/
 {image01,image02}/{n:010d}.jpg``, ``depth01/{n:010d}.png``, ``intrinsics.json``, split files.
-Video: ``FILE`` + ``intrinsics.json`` -> ``OUT/{k:06d}.png`` (every N-th frame) + ``OUT/intrinsics.json``.
+A user's video: see ``prepare_video``.
 """
 import dataclasses
 import logging
@@ -22,7 +22,6 @@ import numpy as np
 from delightmono_jax.data import image_io
 from delightmono_jax.data import intrinsics
 from delightmono_jax.data import splits
-from delightmono_jax.data.folder import IMAGE_EXTENSIONS
 
 _log = logging.getLogger(__name__)
 # AF-SfMLearner's test keyframes; the rest of the keyframes are split into train and val.
@@ -37,6 +36,7 @@ class Report:
   frames: int = 0
   split_lines: dict = dataclasses.field(default_factory=dict)
   skipped: list = dataclasses.field(default_factory=list)
+  notes: list = dataclasses.field(default_factory=list)     # what was found or assumed, one line each
 
   def summary(self) -> str:
     lines = ", ".join(f"{k}: {v}" for k, v in self.split_lines.items())
@@ -44,7 +44,7 @@ class Report:
             f"{len(self.skipped)} bad item(s) skipped")
 
 
-def _bad(report: Report, skip_bad: bool, message: str, error=ValueError):
+def bad_item(report: Report, skip_bad: bool, message: str, error=ValueError):
   if not skip_bad:
     raise error(message)
   report.skipped.append(message)
@@ -165,7 +165,7 @@ def prepare_scared(raw: str, out: str, splits_dir: str | None = None, test_keyfr
           if s.frame in present.get(s.sequence, ()):
             rows.append((s.sequence, s.frame, s.side))
           else:
-            _bad(report, skip_bad, f"{source}:{s.line}: frame {s.frame} of {s.sequence!r} was not extracted",
+            bad_item(report, skip_bad, f"{source}:{s.line}: frame {s.frame} of {s.sequence!r} was not extracted",
                  FileNotFoundError)
         splits.write_split(splits.split_path(out, name), rows)
         lines[name] = rows
@@ -182,7 +182,7 @@ def prepare_scared(raw: str, out: str, splits_dir: str | None = None, test_keyfr
         depths.append(image_io.read_scene_points_z(path))
         kept.append((seq, n, side))
       except (OSError, ValueError) as e:
-        _bad(report, skip_bad, f"test frame {seq} {n}: {e}", type(e))
+        bad_item(report, skip_bad, f"test frame {seq} {n}: {e}", type(e))
     if kept:
       splits.write_split(splits.split_path(out, "test"), kept)
       report.split_lines["test"] = len(kept)
@@ -234,7 +234,7 @@ def prepare_hamlyn(raw: str, out: str, test_sequences=None, skip_bad: bool = Fal
   for seq, folder in sorted(sequences.items()):
     images = _numbered(os.path.join(folder, "image01"), (".jpg", ".jpeg", ".png"))
     if not images:
-      _bad(report, skip_bad, f"{folder}/image01 holds no frames", FileNotFoundError)
+      bad_item(report, skip_bad, f"{folder}/image01 holds no frames", FileNotFoundError)
       continue
     right = _numbered(os.path.join(folder, "image02"), (".jpg", ".jpeg", ".png"))
     depths = _numbered(os.path.join(folder, "depth01"), (".png",))
@@ -263,65 +263,4 @@ def prepare_hamlyn(raw: str, out: str, test_sequences=None, skip_bad: bool = Fal
     if rows:
       splits.write_split(splits.split_path(out, name), rows)
       report.split_lines[name] = len(rows)
-  return report
-
-
-# --- A user's video -----------------------------------------------------------------------------------------
-def _clear_frame_folder(out: str, overwrite: bool) -> None:
-  """A non-empty ``out`` is refused, or with ``overwrite`` loses its images and intrinsics.json (nothing else), so
-  that old frames never mix with new ones."""
-  entries = sorted(os.listdir(out)) if os.path.isdir(out) else []
-  if entries and not overwrite:
-    raise FileExistsError(f"--out {out!r} is not empty ({len(entries)} entries, e.g. {entries[0]!r}); choose an empty "
-                          "folder, or pass --overwrite to replace its frames")
-  for name in entries:
-    if name.lower().endswith(IMAGE_EXTENSIONS) or name == "intrinsics.json":
-      os.remove(os.path.join(out, name))
-
-
-def prepare_video(video: str, intrinsics_file: str, out: str, every: int = 1, skip_bad: bool = False,
-                  overwrite: bool = False) -> Report:
-  """Writes every ``every``-th frame as ``OUT/{k:06d}.png`` and the validated intrinsics as
-  ``OUT/intrinsics.json``; ``FolderDataset(OUT)`` reads the result. The frames must have the aspect ratio the
-  intrinsics were measured at."""
-  if every < 1:
-    raise ValueError(f"--every must be >= 1, got {every}")
-  k_norm, (height, width) = image_io.read_intrinsics_json(intrinsics_file)
-  if not os.path.isfile(video):
-    raise FileNotFoundError(f"video {video!r} does not exist")
-  capture = cv2.VideoCapture(video)
-  if not capture.isOpened():
-    raise ValueError(f"video {video!r} cannot be opened by OpenCV")
-  frame_hw = (int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)), int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)))
-  if min(frame_hw) > 0 and not intrinsics.same_aspect(frame_hw, (height, width)):
-    capture.release()
-    raise ValueError(f"video {video!r} has {frame_hw[0]}x{frame_hw[1]} frames, but intrinsics file "
-                     f"{intrinsics_file!r} was measured at {height}x{width} (another aspect ratio: cropped frames "
-                     "need their own intrinsics)")
-  _clear_frame_folder(out, overwrite)
-  report = Report(sequences=1)
-  os.makedirs(out, exist_ok=True)
-  total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-  index = 0
-  try:
-    while True:
-      ok, frame = capture.read()
-      if not ok:
-        if 0 < total and index < total:
-          _bad(report, skip_bad, f"video {video!r}: frame {index} of {total} cannot be read")
-          index += 1
-          if index < total:
-            capture.set(cv2.CAP_PROP_POS_FRAMES, index)
-            continue
-        break
-      if index % every == 0:
-        cv2.imwrite(os.path.join(out, f"{report.frames:06d}.png"), frame)
-        report.frames += 1
-      index += 1
-  finally:
-    capture.release()
-  if report.frames == 0:
-    raise ValueError(f"video {video!r} holds no readable frame")
-  image_io.write_intrinsics_json(os.path.join(out, "intrinsics.json"), k_norm, height, width,
-                                 source=os.path.abspath(video), every=every)
   return report

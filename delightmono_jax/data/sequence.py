@@ -4,16 +4,18 @@ An item (numpy) is the target frame and its neighbours at ``frame_offsets`` (def
   ``images``      float32 [F, H, W, 3] in [0, 1], frame_offsets order, un-jittered (what the losses see)
   ``images_aug``  float32 [F, H, W, 3], the colour-jittered copy the networks see (== images without jitter)
   ``K``           float32 [3, 3] in pixels at (H, W)
+  ``fov_mask``    uint8 [H, W, 1], 1 inside the field of view (all ones for a dataset without one): a pixel is
+                  inside when every native pixel under it is
   ``index``       int, the item's index
 and where the dataset has them (and ``ground_truth`` is on): ``depth_gt`` float32 [Hg, Wg] (mm, 0 invalid, at
-the ground truth's own resolution), ``albedo_gt`` [H, W, 3], ``illumination_gt`` [H, W], ``pose_gt`` [F, 4, 4]
-(camera-to-world, so that ``T_t_to_s = inv(pose_s) @ pose_t``).
+the ground truth's own resolution, 0 outside the field of view), ``albedo_gt`` [H, W, 3], ``illumination_gt``
+[H, W], ``pose_gt`` [F, 4, 4] (camera-to-world, so that ``T_t_to_s = inv(pose_s) @ pose_t``).
 
 A subclass says where frames live (``frame_path``), the normalised K of a sequence (``camera``) and, optionally,
-a crop and ground truth. Frames are cropped, resized (area interpolation when shrinking) and K follows every
-step (see ``intrinsics``). Bad input (a missing frame, one of another size than its sequence, an unreadable
-file) raises an error naming the file and the split line; with ``skip_bad`` missing frames drop their sample at
-construction, and every skip is counted in ``skipped`` (messages) and logged.
+a crop, a field of view and ground truth. Frames are cropped, resized (area interpolation when shrinking) and K
+and the field of view follow every step (see ``intrinsics``). Bad input (a missing frame, one of another size
+than its sequence, an unreadable file) raises an error naming the file and the split line; with ``skip_bad``
+missing frames drop their sample at construction, and every skip is counted in ``skipped`` (messages) and logged.
 """
 import logging
 import os
@@ -64,6 +66,10 @@ class FrameSequenceDataset:
     """``(x0, y0, x1, y1)`` to crop native frames to, or None."""
     return None
 
+  def fov_mask(self, sequence: str) -> np.ndarray | None:
+    """The field of view of the native frames (bool [h, w], True where the scene is imaged), or None: all of it."""
+    return None
+
   def ground_truth_of(self, sample: Sample) -> dict:
     """Native-resolution ground truth of a sample (before resize/flip; ``depth_gt`` is kept as is, cropped like
     the frames)."""
@@ -101,20 +107,25 @@ class FrameSequenceDataset:
     h0, w0 = frames.shape[1:3]
     k = intrinsics.normalised_to_pixels(self.camera(s.sequence), h0, w0)
     box = self.crop_box(s.sequence, h0, w0)
+    fov = self.fov_mask(s.sequence)
     if box is not None:
       x0, y0, x1, y1 = box
       frames = frames[:, y0:y1, x0:x1]
       k = intrinsics.crop_intrinsics(k, x0, y0)
+      fov = None if fov is None else fov[y0:y1, x0:x1]
     cropped_hw = frames.shape[1:3]
     k = intrinsics.resize_intrinsics(k, cropped_hw, (self.height, self.width))
     frames = np.stack([image_io.resize(f, self.height, self.width) for f in frames])
-    item = {"K": k, "index": np.int64(index)}
+    fov_item = (np.ones((self.height, self.width), bool) if fov is None
+                else image_io.resize_mask(fov, self.height, self.width))
+    item = {"K": k, "fov_mask": fov_item.astype(np.uint8)[..., None], "index": np.int64(index)}
     if self.ground_truth:
-      item.update(self._ground_truth(s, cropped_hw))
+      item.update(self._ground_truth(s, cropped_hw, fov))
     draw = augment_lib.draw(rng) if rng is not None else None
     if draw is not None and draw.flip:
       frames = augment_lib.flip_horizontal(frames, 2)
       item["K"] = intrinsics.flip_intrinsics(item["K"], self.width)
+      item["fov_mask"] = augment_lib.flip_horizontal(item["fov_mask"], 1)
       item.update(_flip_ground_truth(item))
     jitter = None if draw is None else draw.jitter
     if uint8:
@@ -151,12 +162,14 @@ class FrameSequenceDataset:
       frames.append(frame)
     return np.stack(frames)
 
-  def _ground_truth(self, s: Sample, frame_hw) -> dict:
+  def _ground_truth(self, s: Sample, frame_hw, fov) -> dict:
     gt = dict(self.ground_truth_of(s))
     if "depth_gt" in gt and np.shape(gt["depth_gt"]) != tuple(frame_hw):
       raise ValueError(f"{s.where()}: ground-truth depth in {self.ground_truth_file(s)!r} is "
                        f"{'x'.join(map(str, np.shape(gt['depth_gt'])))} (HxW), but the frames of sequence "
                        f"{s.sequence!r} are {frame_hw[0]}x{frame_hw[1]}")
+    if "depth_gt" in gt and fov is not None:
+      gt["depth_gt"] = np.where(fov, gt["depth_gt"], 0.0).astype(np.float32)
     for key, channels in (("albedo_gt", 3), ("illumination_gt", 1)):
       if key in gt:
         value = image_io.resize(np.asarray(gt[key], np.float32), self.height, self.width)

@@ -6,6 +6,7 @@ synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (e
 (one row per line of the table). With ground-truth poses (on by default where the split has them, ``--pose`` /
 ``--no-pose``) it also scores the pose net on consecutive pairs (:mod:`.trajectories`): the legacy 5-frame
 snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM trajectories under PREFIX_trajectories/.
+A pixel outside the data's field of view never counts: the datasets give it a ground-truth depth of 0 (invalid).
 """
 import argparse
 import sys
@@ -15,13 +16,14 @@ import numpy as np
 from delightmono_jax.data import build_dataset, pipeline
 from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified, trajectories
 
-GROUND_TRUTH_DATASETS = ("hamlyn", "scared", "synthetic")
+GROUND_TRUTH_DATASETS = ("folder", "hamlyn", "scared", "synthetic")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--checkpoint", required=True, help="training workdir or checkpoint directory")
-  parser.add_argument("--data", required=True, help="dataset root")
-  parser.add_argument("--split", default="test", help="split name: DATA/splits/{split}_files.txt")
+  parser.add_argument("--data", required=True, help="dataset root (folder: the frames, with depth/NAME.npy|.png)")
+  parser.add_argument("--split", default="test",
+                      help="split name: DATA/splits/{split}_files.txt (folder: every frame with a depth file)")
   parser.add_argument("--dataset", choices=GROUND_TRUTH_DATASETS, help="default: the checkpoint config's")
   parser.add_argument("--protocol", choices=sorted(protocols.PRESETS),
                       help="default: the checkpoint's data.protocol on its own dataset, else the dataset's "
@@ -118,8 +120,10 @@ def flat_wall_reference(frames: dict, protocol: protocols.Protocol, result: dept
   the median ground-truth depth): the floor that a depth net must beat to have learnt any shape. Printed."""
   flat = depth_eval.evaluate_depth(frames["gt"], [np.ones(np.shape(d), np.float32) for d in frames["disp"]],
                                    protocol, frames["sequence"])
+  times = (f", {result.metrics['abs_rel'] / flat.metrics['abs_rel']:.2f} x the wall's" if flat.metrics["abs_rel"]
+           else "; the ground truth is flat")
   print(f"reference, a flat wall at the median depth: abs_rel {flat.metrics['abs_rel']:.4f} (this model "
-        f"{result.metrics['abs_rel']:.4f}, {result.metrics['abs_rel'] / flat.metrics['abs_rel']:.2f} x the wall's)")
+        f"{result.metrics['abs_rel']:.4f}{times})")
   return {"metrics": flat.metrics, "ci95": {k: list(v) for k, v in flat.ci95.items()}}
 
 

@@ -5,7 +5,9 @@ Formats (documented here because users read these files with other tools):
   mm when the depth is in mm), 0 = invalid, depths above 65535 / 256 = 255.996 units saturate.
 - colour depth PNG: the disparity (1/depth) normalised per frame from its minimum to its 95th percentile
   (Monodepth2's ``test_simple.py``), clipped, through OpenCV's ``COLORMAP_MAGMA``: near is bright yellow, far is
-  black.
+  black; invalid pixels (outside the field of view) are black too.
+- montage PNG: the input, the colour depth, R and L (those computed) side by side, scaled down to at most
+  ``MONTAGE_MAX_WIDTH`` pixels wide.
 - reflectance PNG: R in [0, 1] as 8-bit RGB; illumination PNG: the light field L in (0, 1] as 8-bit grey
   (``round(255 L)``, not normalised, so frames compare).
 - ``.ply``: x y z float32 in the camera frame (x right, y down, z forward, depth units) and r g b uint8,
@@ -22,11 +24,12 @@ import secrets
 import cv2
 import numpy as np
 
+from delightmono_jax.data.image_io import DEPTH_PNG_SCALE
 from delightmono_jax.ops import geometry
 from delightmono_jax.ops.metrics import METRIC_NAMES
 
-DEPTH_PNG_SCALE = 256.0
 COLORMAP = cv2.COLORMAP_MAGMA
+MONTAGE_MAX_WIDTH = 1920
 
 
 def depth_to_points(depth, K) -> np.ndarray:
@@ -94,19 +97,34 @@ def depth_png(depth) -> np.ndarray:
 
 
 def colorize_depth(depth) -> np.ndarray:
-  """depth [H, W(, 1)] -> BGR uint8 [H, W, 3] (see the module docstring for the mapping)."""
+  """depth [H, W(, 1)], NaN where invalid -> BGR uint8 [H, W, 3] (see the module docstring for the mapping)."""
   disp = 1.0 / np.asarray(depth, np.float64).reshape(np.shape(depth)[:2])
-  lo, hi = disp.min(), np.percentile(disp, 95)
-  normalised = np.clip((disp - lo) / max(hi - lo, 1e-12), 0, 1)
-  return cv2.applyColorMap(np.round(255 * normalised).astype(np.uint8), COLORMAP)
+  valid = np.isfinite(disp)
+  if not valid.any():
+    return np.zeros(disp.shape + (3,), np.uint8)
+  lo, hi = disp[valid].min(), np.percentile(disp[valid], 95)
+  normalised = np.clip((np.where(valid, disp, lo) - lo) / max(hi - lo, 1e-12), 0, 1)
+  colour = cv2.applyColorMap(np.round(255 * normalised).astype(np.uint8), COLORMAP)
+  colour[~valid] = 0
+  return colour
+
+
+def montage(panels) -> np.ndarray:
+  """BGR uint8 panels [H, W, 3] (one size) side by side, scaled down to at most ``MONTAGE_MAX_WIDTH`` wide, with
+  an even width and height (video encoders need them)."""
+  image = np.concatenate(panels, axis=1)
+  height, width = image.shape[:2]
+  scale = min(1.0, MONTAGE_MAX_WIDTH / width)
+  size = (max(2, int(width * scale) // 2 * 2), max(2, int(height * scale) // 2 * 2))
+  return image if size == (width, height) else cv2.resize(image, size, interpolation=cv2.INTER_AREA)
 
 
 def to_bgr8(image) -> np.ndarray:
-  """RGB [H, W, 3] or grey [H, W(, 1)] in [0, 1] -> uint8 BGR / grey for ``cv2.imwrite``."""
+  """RGB [H, W, 3] or grey [H, W(, 1)] in [0, 1] -> uint8 BGR / grey for ``cv2.imwrite`` (NaN -> 0)."""
   image = np.asarray(image, np.float32)
   if image.ndim == 3 and image.shape[-1] == 1:
     image = image[..., 0]
-  out = np.round(np.clip(image, 0, 1) * 255).astype(np.uint8)
+  out = np.round(np.clip(np.nan_to_num(image, nan=0.0), 0, 1) * 255).astype(np.uint8)
   return out[..., ::-1] if out.ndim == 3 else out
 
 

@@ -17,27 +17,36 @@ from delightmono_jax.train.forward import to_float
 
 InferenceFn = Callable[[np.ndarray], dict]
 PoseFn = Callable[[np.ndarray], np.ndarray]
+OUTPUTS = ("depth", "reflectance", "illumination")   # each runs its own network
 
 
-def inference_fn(networks, model_cfg, center_range: float = 1.0):
-  """-> jitted ``f(variables, images)``.
+def inference_fn(networks, model_cfg, center_range: float = 1.0, outputs=OUTPUTS):
+  """-> jitted ``f(variables, images)`` computing ``outputs`` (a subset of ``OUTPUTS``) and nothing else.
 
   Args (of ``f``): variables: the four groups (``models.init_variables`` layout); images: [B, H, W, 3] uint8 or
   float in [0, 1] (H, W multiples of 32).
-  Returns (of ``f``): {"disp": scaled disparity [B, H, W, 1] (``disp_to_depth`` with the model's depth range),
-  "depth": 1 / disp [B, H, W, 1], "reflectance": R [B, H, W, 3], "light": L [B, H, W, 1]}, all float32.
+  Returns (of ``f``): with "depth", "disp": scaled disparity [B, H, W, 1] (``disp_to_depth`` with the model's depth
+  range) and "depth": 1 / disp [B, H, W, 1]; with "reflectance", R [B, H, W, 3]; with "illumination", "light": L
+  [B, H, W, 1]; all float32.
   """
+  unknown = set(outputs) - set(OUTPUTS)
+  if unknown or not outputs:
+    raise ValueError(f"outputs {tuple(outputs)}: expected some of {OUTPUTS}")
 
   @jax.jit
   def apply(variables, images):
     images = to_float(images)
-    sigmoid = networks.depth.apply(variables["depth"], images, train=False)[0]
-    disp, depth = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)
-    reflectance = networks.reflectance.apply(variables["reflectance"], images, train=False)
-    raw = networks.illumination.apply(variables["illumination"], images, train=False)
-    theta, center = illumination.light_params(raw, center_range)
-    light = illumination.light_field(theta, center, images.shape[1], images.shape[2])
-    return {"disp": disp, "depth": depth, "reflectance": reflectance, "light": light}
+    result = {}
+    if "depth" in outputs:
+      sigmoid = networks.depth.apply(variables["depth"], images, train=False)[0]
+      result["disp"], result["depth"] = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)
+    if "reflectance" in outputs:
+      result["reflectance"] = networks.reflectance.apply(variables["reflectance"], images, train=False)
+    if "illumination" in outputs:
+      raw = networks.illumination.apply(variables["illumination"], images, train=False)
+      theta, center = illumination.light_params(raw, center_range)
+      result["light"] = illumination.light_field(theta, center, images.shape[1], images.shape[2])
+    return result
 
   return apply
 
@@ -78,12 +87,12 @@ def check_variables(networks, variables, height: int, width: int, source: str = 
                        "was written for another model config")
 
 
-def make_predictor(cfg, variables, source: str = "variables") -> InferenceFn:
+def make_predictor(cfg, variables, source: str = "variables", outputs=OUTPUTS) -> InferenceFn:
   """Config + variables -> ``predict(images [B, H, W, 3]) -> dict of numpy arrays`` (see :func:`inference_fn`)."""
   cfg = config_lib.resolve(cfg)
   networks = models.build_networks(cfg.model)
   check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
-  apply = inference_fn(networks, cfg.model, cfg.loss.center_range)
+  apply = inference_fn(networks, cfg.model, cfg.loss.center_range, outputs)
   device_variables = jax.device_put(variables)
 
   def predict(images):
@@ -108,10 +117,10 @@ def _restore(checkpoint: str):
   return restore_for_inference(checkpoint)
 
 
-def load_predictor(checkpoint: str):
+def load_predictor(checkpoint: str, outputs=OUTPUTS):
   """A training workdir or checkpoint directory -> (cfg, predict) via ``train.checkpoint.restore_for_inference``."""
   cfg, variables = _restore(checkpoint)
-  return cfg, make_predictor(cfg, variables, source=f"checkpoint {checkpoint!r}")
+  return cfg, make_predictor(cfg, variables, source=f"checkpoint {checkpoint!r}", outputs=outputs)
 
 
 def load_predictors(checkpoint: str):

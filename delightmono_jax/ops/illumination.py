@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from delightmono_jax.ops.checks import check_shape
+from delightmono_jax.ops.masks import masked_mean
 
 LIGHT_EPS = 1e-8  # inside the square root: a finite gradient exactly at the centre
 
@@ -35,31 +36,41 @@ def light_field(theta: jax.Array, center: jax.Array, height: int, width: int, ep
   return jnp.power(1.0 + dist, -theta[:, None, None])[..., None]
 
 
-def attenuation(depth: jax.Array, beta, sign: float = -1.0) -> jax.Array:
-  """``exp(sign * beta * D / mean(D))`` per image, ``[B, H, W, 1]``; sign -1 (default): farther is darker."""
+def attenuation(depth: jax.Array, beta, sign: float = -1.0, mask: jax.Array | None = None) -> jax.Array:
+  """``exp(sign * beta * D / mean(D))`` per image, ``[B, H, W, 1]``; sign -1 (default): farther is darker.
+
+  ``mask [B, H, W, 1]``: the mean is over its pixels (the field of view) only.
+  """
   check_shape("depth", depth, "[B, H, W, 1]", rank=4, last=1)
-  normalised = depth / jnp.mean(depth, axis=(1, 2, 3), keepdims=True)
+  mask = jnp.ones_like(depth) if mask is None else mask
+  normalised = depth / masked_mean(depth, mask, axis=(1, 2, 3), keepdims=True)
   return jnp.exp(sign * beta * normalised)
 
 
-def ird_compose(reflectance: jax.Array, light: jax.Array, depth: jax.Array, beta, sign: float = -1.0) -> jax.Array:
-  """The IRD reconstruction ``R * L * A`` (``[B, H, W, 3]``)."""
+def ird_compose(reflectance: jax.Array, light: jax.Array, depth: jax.Array, beta, sign: float = -1.0,
+                mask: jax.Array | None = None) -> jax.Array:
+  """The IRD reconstruction ``R * L * A`` (``[B, H, W, 3]``; ``mask``: see :func:`attenuation`)."""
   check_shape("reflectance", reflectance, "[B, H, W, C]", rank=4)
   check_shape("light", light, "[B, H, W, 1]", rank=4, last=1)
-  return reflectance * light * attenuation(depth, beta, sign)
+  return reflectance * light * attenuation(depth, beta, sign, mask)
 
 
-def degrade(image: jax.Array, light: jax.Array, depth: jax.Array, beta, sign: float = -1.0) -> jax.Array:
+def degrade(image: jax.Array, light: jax.Array, depth: jax.Array, beta, sign: float = -1.0,
+            mask: jax.Array | None = None) -> jax.Array:
   """The degraded image ``clip(I * L * A, 0, 1)`` of the degradation-consistency loss."""
-  return jnp.clip(ird_compose(image, light, depth, beta, sign), 0.0, 1.0)
+  return jnp.clip(ird_compose(image, light, depth, beta, sign, mask), 0.0, 1.0)
 
 
-def percentile_ratio(x: jax.Array, hi: float = 95.0, lo: float = 20.0, eps: float = 1e-3) -> jax.Array:
+def percentile_ratio(x: jax.Array, hi: float = 95.0, lo: float = 20.0, eps: float = 1e-3,
+                     mask: jax.Array | None = None) -> jax.Array:
   """``p_hi(g) / (p_lo(g) + eps)`` of the grey image ``g = mean_c(x)``, per image: ``[B, H, W, C]`` -> ``[B]``.
 
-  Percentiles interpolate linearly (``jnp.percentile``'s default).
+  Percentiles interpolate linearly (``jnp.percentile``'s default), over the pixels of ``mask [B, H, W, 1]`` only
+  when one is given (the others become NaN, which ``jnp.nanpercentile`` leaves out).
   """
   check_shape("x", x, "[B, H, W, C]", rank=4)
-  grey = jnp.mean(x, axis=-1).reshape(x.shape[0], -1)
-  p = jnp.percentile(grey, jnp.array([hi, lo], dtype=x.dtype), axis=1)
+  grey = jnp.mean(x, axis=-1)
+  if mask is not None:
+    grey = jnp.where(mask[..., 0] > 0, grey, jnp.nan)
+  p = jnp.nanpercentile(grey.reshape(x.shape[0], -1), jnp.array([hi, lo], dtype=x.dtype), axis=1)
   return p[0] / (p[1] + eps)

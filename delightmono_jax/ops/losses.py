@@ -3,9 +3,11 @@ import jax
 import jax.numpy as jnp
 
 from delightmono_jax.ops.checks import check_same_hw, check_shape
+from delightmono_jax.ops.masks import masked_mean
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
+_EXCLUDED = 1e4  # the error of a candidate that reads an invalid pixel: far above any photometric error (<= 1)
 
 
 def _box3(x: jax.Array) -> jax.Array:
@@ -63,11 +65,22 @@ def min_reprojection(errors_warped: jax.Array, errors_identity: jax.Array | None
   return jnp.min(candidates, axis=-1, keepdims=True)
 
 
-def smoothness_loss(disp: jax.Array, image: jax.Array) -> jax.Array:
+def masked_min_reprojection(errors_warped: jax.Array, valid_warped: jax.Array, errors_identity: jax.Array | None,
+                            valid_identity: jax.Array | None, rng: jax.Array | None) -> tuple[jax.Array, jax.Array]:
+  """:func:`min_reprojection` over the valid candidates only (``valid_* [B, H, W, S]``, 1 where a candidate's error
+  reads valid pixels alone). Returns ``(error [B, H, W, 1], valid [B, H, W, 1])``: ``valid`` is 1 where some warped
+  candidate is valid (a pixel that no warp explains carries no information, automask or not)."""
+  warped = jnp.where(valid_warped > 0, errors_warped, _EXCLUDED)
+  identity = None if errors_identity is None else jnp.where(valid_identity > 0, errors_identity, _EXCLUDED)
+  return min_reprojection(warped, identity, rng), jnp.max(valid_warped, axis=-1, keepdims=True)
+
+
+def smoothness_loss(disp: jax.Array, image: jax.Array, mask: jax.Array | None = None) -> jax.Array:
   """Edge-aware smoothness ``mean|dx d| e^{-|dx I|} + mean|dy d| e^{-|dy I|}`` on the disparity given.
 
   ``disp [B, H, W, 1]`` (callers normalise it by its mean first, as Monodepth2 does), ``image [B, H, W, C]`` at
-  the same size; the image gradient is the channel mean of absolute differences. Returns a scalar.
+  the same size; the image gradient is the channel mean of absolute differences. With ``mask [B, H, W, 1]`` a
+  difference counts where both of its pixels are valid. Returns a scalar.
   """
   check_shape("disp", disp, "[B, H, W, 1]", rank=4, last=1)
   check_shape("image", image, "[B, H, W, C]", rank=4)
@@ -76,4 +89,6 @@ def smoothness_loss(disp: jax.Array, image: jax.Array) -> jax.Array:
   disp_dy = jnp.abs(disp[:, :-1] - disp[:, 1:])
   image_dx = jnp.mean(jnp.abs(image[:, :, :-1] - image[:, :, 1:]), axis=-1, keepdims=True)
   image_dy = jnp.mean(jnp.abs(image[:, :-1] - image[:, 1:]), axis=-1, keepdims=True)
-  return jnp.mean(disp_dx * jnp.exp(-image_dx)) + jnp.mean(disp_dy * jnp.exp(-image_dy))
+  mask = jnp.ones_like(disp) if mask is None else mask
+  return (masked_mean(disp_dx * jnp.exp(-image_dx), mask[:, :, :-1] * mask[:, :, 1:])
+          + masked_mean(disp_dy * jnp.exp(-image_dy), mask[:, :-1] * mask[:, 1:]))

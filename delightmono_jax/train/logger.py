@@ -9,6 +9,8 @@ import time
 import jax
 import numpy as np
 
+from delightmono_jax.durations import eta_text
+
 
 class Logger:
 
@@ -54,9 +56,8 @@ class Logger:
     if self._start is not None and step > self._start[1]:
       rate = (step - self._start[1]) / max(time.perf_counter() - self._start[0], 1e-9)
     eta = (self.total_steps - step) / rate if rate > 0 else float("nan")
-    eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "--:--:--"
     rate_text = f"{rate:.2f}" if np.isfinite(rate) else "-"
-    self._stream.write(f"\rstep {step}/{self.total_steps} epoch {epoch} | {rate_text} steps/s | ETA {eta_text} | "
+    self._stream.write(f"\rstep {step}/{self.total_steps} epoch {epoch} | {rate_text} steps/s | ETA {eta_text(eta)} | "
                        f"loss {loss:.4f}   ")
     self._stream.flush()
     self._line_open = True

@@ -20,7 +20,7 @@ from delightmono_jax.train.optimizer import learning_rate_schedule, make_optimiz
 from delightmono_jax.train.state import create_train_state, merge_variables
 from delightmono_jax.train.step import make_train_step
 
-TRAIN_KEYS = ("images", "images_aug", "K")
+TRAIN_KEYS = ("images", "images_aug", "K", "fov_mask")
 
 
 class NonFiniteLossError(TrainingFailed):

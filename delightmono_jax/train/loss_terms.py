@@ -9,11 +9,16 @@ sum gives every parameter group exactly the gradient of its own terms (DESIGN.md
 
 Stop-gradients that are part of a term's definition are always applied: the degraded image carries no gradient
 into ``L`` or ``D``, and the clean disparity is the target of ``L_dg``.
+
+No term reads a pixel outside the field of view (``batch['fov_mask']``, all ones where the data has none): means,
+percentiles and depth normalisations run over its pixels (``ops.masks``), a photometric error counts where its SSIM
+window and the warped samples lie inside it, and with ``loss.mask_saturated`` the photometric terms also leave out
+saturated pixels (specular highlights) of the target and of each source.
 """
 import jax
 import jax.numpy as jnp
 
-from delightmono_jax.ops import geometry, illumination, losses, metrics
+from delightmono_jax.ops import geometry, illumination, losses, masks, metrics
 from delightmono_jax.train.forward import to_float
 
 GROUP_TERMS = {
@@ -58,23 +63,53 @@ def _downsample(image, factor):
   return image.reshape(b, h // factor, factor, w // factor, factor, c).mean(axis=(2, 4))
 
 
-def _min_reprojection_loss(sources, target, depth, transforms, K, automask, ssim_weight, rng):
-  """Mean over pixels of the per-pixel minimum over warped sources (and, with automask, unwarped ones)."""
-  errors = jnp.concatenate(
-      [losses.photometric_error(geometry.inverse_warp(sources[i], depth, transforms[i], K)[0], target, ssim_weight)
-       for i in range(sources.shape[0])], axis=-1)
-  identity = None
-  if automask:
-    identity = jnp.concatenate([losses.photometric_error(sources[i], target, ssim_weight)
-                                for i in range(sources.shape[0])], axis=-1)
-  return jnp.mean(losses.min_reprojection(errors, identity, rng))
+def field_of_view(batch: dict) -> jax.Array:
+  """``batch['fov_mask']`` as float ``[B, H, W, 1]``; all ones for a batch without one."""
+  if "fov_mask" in batch:
+    return batch["fov_mask"].astype(jnp.float32)
+  images = batch["images"]
+  return jnp.ones(images.shape[:1] + images.shape[2:4] + (1,), jnp.float32)
+
+
+def _photometric_masks(frames, fov, loss_cfg):
+  """The pixels each frame's photometric errors may read, ``[F, B, H, W, 1]``: the field of view, less the
+  saturated pixels with ``loss.mask_saturated``."""
+  valid = jnp.broadcast_to(fov[None], (frames.shape[1],) + fov.shape)
+  if loss_cfg.mask_saturated:
+    valid = valid * masks.unsaturated(jnp.moveaxis(frames, 1, 0), loss_cfg.saturation_threshold)
+  return valid
+
+
+def _min_reprojection_loss(sources, target, depth, transforms, K, automask, ssim_weight, rng, valid):
+  """Mean over the valid pixels of the per-pixel minimum over warped sources (and, with automask, unwarped ones).
+
+  ``valid [F, B, H, W, 1]``: what the target (0) and each source may be read at. Each source is warped together
+  with its invalid pixels' indicator, which samples to exactly 0 where no bilinear weight falls on one, so a
+  candidate counts where its SSIM window reads valid target pixels and valid warped samples only.
+  """
+  errors, errors_valid, identity, identity_valid = [], [], [], []
+  for i in range(sources.shape[0]):
+    warped = geometry.inverse_warp(jnp.concatenate([sources[i], 1.0 - valid[i + 1]], axis=-1), depth, transforms[i],
+                                   K)[0]
+    errors.append(losses.photometric_error(warped[..., :-1], target, ssim_weight))
+    # "not outside" rather than "inside": a NaN sample (a broken K or depth) stays valid and shows in the loss
+    errors_valid.append(masks.inside_windows(valid[0] * jnp.logical_not(warped[..., -1:] > 0)))
+    if automask:
+      identity.append(losses.photometric_error(sources[i], target, ssim_weight))
+      identity_valid.append(masks.inside_windows(valid[0] * valid[i + 1]))
+  error, pixel_valid = losses.masked_min_reprojection(
+      jnp.concatenate(errors, axis=-1), jnp.concatenate(errors_valid, axis=-1),
+      jnp.concatenate(identity, axis=-1) if automask else None,
+      jnp.concatenate(identity_valid, axis=-1) if automask else None, rng)
+  return masks.masked_mean(error, pixel_valid)
 
 
 def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool = True,
                   disps_degraded: dict | None = None) -> dict:
   """Scalar terms of the enabled losses, averaged over the scales where a term has scales.
 
-  ``outputs``: from ``forward``; ``batch['images']`` un-jittered frames [B, F, H, W, 3] (uint8 or float);
+  ``outputs``: from ``forward``; ``batch['images']`` un-jittered frames [B, F, H, W, 3] (uint8 or float),
+  ``batch['fov_mask']`` (optional) the field of view [B, H, W, 1] (1 inside);
   ``disps_degraded``: the depth net's output on the degraded target (needed for ``degradation``).
   """
   loss_cfg, model_cfg = cfg.loss, cfg.model
@@ -82,6 +117,8 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   target, sources = frames[:, 0], jnp.moveaxis(frames[:, 1:], 1, 0)
   _, height, width, _ = target.shape
   K, transforms = batch["K"], outputs["T"]
+  fov = field_of_view(batch)
+  valid = _photometric_masks(frames, fov, loss_cfg)
   stop = jax.lax.stop_gradient if routed else (lambda x: x)
   scales = tuple(model_cfg.scales)
   rngs = jax.random.split(rng, 2 * len(scales))
@@ -97,27 +134,30 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
       depth0 = depth  # the full-resolution depth of the finest scale: the IRD model's D
     if loss_cfg.use_pe_image:
       pe_image.append(_min_reprojection_loss(sources, target, depth, transforms, K, loss_cfg.automask,
-                                             loss_cfg.ssim_weight, rngs[2 * i]))
+                                             loss_cfg.ssim_weight, rngs[2 * i], valid))
     if loss_cfg.use_pe_reflectance:
       pe_refl.append(_min_reprojection_loss(refl_sources, refl_target, depth, transforms, K, loss_cfg.automask,
-                                            loss_cfg.ssim_weight, rngs[2 * i + 1]))
+                                            loss_cfg.ssim_weight, rngs[2 * i + 1], valid))
     if loss_cfg.use_smoothness:
-      normalised = disp / (jnp.mean(disp, axis=(1, 2, 3), keepdims=True) + 1e-7)
-      smooth.append(losses.smoothness_loss(normalised, _downsample(target, 2**s)) / 2**s)
+      fov_s = masks.shrink(fov, 2**s)
+      normalised = disp / (masks.masked_mean(disp, fov_s, axis=(1, 2, 3), keepdims=True) + 1e-7)
+      smooth.append(losses.smoothness_loss(normalised, _downsample(target, 2**s), fov_s) / 2**s)
   for name, values in (("pe_image", pe_image), ("pe_reflectance", pe_refl), ("smoothness", smooth)):
     if values:
       terms[name] = sum(values) / len(values)
   sign, beta = loss_cfg.attenuation_sign, loss_cfg.beta
   if loss_cfg.use_reconstruction:
-    recon = illumination.ird_compose(outputs["reflectance"][0], outputs["light"], stop(depth0), beta, sign)
-    terms["reconstruction"] = jnp.mean(losses.photometric_error(recon, target, loss_cfg.ssim_weight))
+    recon = illumination.ird_compose(outputs["reflectance"][0], outputs["light"], stop(depth0), beta, sign, fov)
+    terms["reconstruction"] = masks.masked_mean(losses.photometric_error(recon, target, loss_cfg.ssim_weight),
+                                                masks.inside_windows(valid[0]))
   if loss_cfg.use_ratio:
-    terms["ratio"] = jnp.mean(jnp.abs(
-        illumination.percentile_ratio(target, loss_cfg.ratio_hi, loss_cfg.ratio_lo, loss_cfg.ratio_eps)
-        - illumination.percentile_ratio(outputs["light"], loss_cfg.ratio_hi, loss_cfg.ratio_lo, loss_cfg.ratio_eps)))
+    ratio = (loss_cfg.ratio_hi, loss_cfg.ratio_lo, loss_cfg.ratio_eps, fov)
+    terms["ratio"] = jnp.mean(jnp.abs(illumination.percentile_ratio(target, *ratio)
+                                      - illumination.percentile_ratio(outputs["light"], *ratio)))
   if loss_cfg.use_degradation:
     terms["degradation"] = sum(
-        jnp.mean(jnp.abs(jax.lax.stop_gradient(outputs["disps"][s]) - disps_degraded[s])) for s in scales
+        masks.masked_mean(jnp.abs(jax.lax.stop_gradient(outputs["disps"][s]) - disps_degraded[s]),
+                          masks.shrink(fov, 2**s)) for s in scales
     ) / len(scales)
   return terms
 
@@ -128,5 +168,6 @@ def degraded_input(outputs: dict, batch: dict, cfg) -> jax.Array:
   _, height, width, _ = frames_aug[:, 0].shape
   _, depth0 = metrics.disp_to_depth(_upsample(outputs["disps"][cfg.model.scales[0]], height, width),
                                     cfg.model.min_depth, cfg.model.max_depth)
-  degraded = illumination.degrade(frames_aug[:, 0], outputs["light"], depth0, cfg.loss.beta, cfg.loss.attenuation_sign)
+  degraded = illumination.degrade(frames_aug[:, 0], outputs["light"], depth0, cfg.loss.beta, cfg.loss.attenuation_sign,
+                                  field_of_view(batch))
   return jax.lax.stop_gradient(degraded)
