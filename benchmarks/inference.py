@@ -2,10 +2,13 @@
 
     python benchmarks/inference.py [--batches 1 16] [--reps 3] [--video-frames 32] [--video-batch 16]
 
-Prints, per batch size, frames/s of the jitted model call (depth + reflectance + illumination nets and the light
-field, as `predict` runs it), the FLOPs per frame from XLA's cost analysis, the achieved FLOP/s next to this
-machine's f32 matmul throughput (2048x2048, measured in the same run), and the end-to-end frames/s of
-`predict_cli.predict` on a synthetic mp4 (decode + model + write of every per-frame file, no .ply).
+Two variants side by side, timed in alternation so that load from other processes affects both alike: the full
+call (depth, reflectance and illumination nets and the light field: `predict --outputs depth,reflectance,
+illumination`) and depth alone (`predict`'s default, the depth net only). Prints, per batch size and variant,
+frames/s of the jitted model call, the FLOPs per frame from XLA's cost analysis, the achieved FLOP/s next to this
+machine's f32 matmul throughput (2048x2048, measured in the same run), the depth-only / full ratio, and the
+end-to-end frames/s of `predict_cli.predict` on a synthetic mp4 at the model's resolution (decode, field-of-view
+estimate, model, writing every per-frame file and the montage; no .ply).
 Random-initialised weights: speed does not depend on the values.
 """
 import argparse
@@ -28,14 +31,26 @@ _CACHE = pathlib.Path(__file__).resolve().parent.parent / ".cache" / "jax_compil
 jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", str(_CACHE)))
 
 
+VARIANTS = {"full": inference.OUTPUTS, "depth only": ("depth",)}
+PREDICT_OUTPUTS = {"full": "depth,reflectance,illumination", "depth only": "depth"}
+
+
 def best_time(fn, reps: int) -> float:
-  fn()                                    # warm-up (and compile)
-  times = []
-  for _ in range(reps):
-    start = time.perf_counter()
+  return best_times({"fn": fn}, reps)["fn"]
+
+
+def best_times(fns: dict, reps: int) -> dict:
+  """The fastest of ``reps`` calls of each function, after one warm-up (and compiling) call each; the functions
+  take turns, so that a change of load hits them all."""
+  for fn in fns.values():
     fn()
-    times.append(time.perf_counter() - start)
-  return min(times)
+  times = {name: [] for name in fns}
+  for _ in range(reps):
+    for name, fn in fns.items():
+      start = time.perf_counter()
+      fn()
+      times[name].append(time.perf_counter() - start)
+  return {name: min(values) for name, values in times.items()}
 
 
 def matmul_flops_per_s(n: int = 2048, reps: int = 5) -> float:
@@ -69,39 +84,48 @@ def main():
                                                                          width=args.width)))
   networks = models.build_networks(cfg.model)
   variables = jax.device_put(models.init_variables(networks, jax.random.key(0), args.height, args.width))
-  apply = inference.inference_fn(networks, cfg.model, cfg.loss.center_range)
+  applies = {name: inference.inference_fn(networks, cfg.model, cfg.loss.center_range, outputs)
+             for name, outputs in VARIANTS.items()}
   print(f"jax {jax.__version__}, backend {jax.default_backend()}, {jax.device_count()} device(s), "
         f"{os.cpu_count()} CPU(s); model {cfg.name} at {args.height}x{args.width}")
   peak = matmul_flops_per_s()
   print(f"f32 matmul 2048x2048: {peak / 1e9:.1f} GFLOP/s")
   for batch in args.batches:
     images = np.random.default_rng(batch).integers(0, 256, (batch, args.height, args.width, 3), dtype=np.uint8)
-    cost = apply.lower(variables, images).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-    flops = float(cost["flops"])
-    seconds = best_time(lambda: jax.block_until_ready(apply(variables, images)), args.reps)
-    print(f"batch {batch:2d}: {batch / seconds:6.2f} frames/s ({seconds * 1e3:.0f} ms/call), "
-          f"{flops / batch / 1e9:.2f} GFLOP/frame, {flops / seconds / 1e9:.1f} GFLOP/s = "
-          f"{100 * flops / seconds / peak:.0f}% of matmul")
+    seconds = best_times({name: lambda apply=apply: jax.block_until_ready(apply(variables, images))
+                          for name, apply in applies.items()}, args.reps)
+    for name, apply in applies.items():
+      cost = apply.lower(variables, images).compile().cost_analysis()
+      flops = float((cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"])
+      print(f"batch {batch:2d}, {name:10s}: {batch / seconds[name]:6.2f} frames/s ({seconds[name] * 1e3:.0f} ms/call), "
+            f"{flops / batch / 1e9:.2f} GFLOP/frame, {flops / seconds[name] / 1e9:.1f} GFLOP/s = "
+            f"{100 * flops / seconds[name] / peak:.0f}% of matmul")
+    print(f"batch {batch:2d}: depth only / full = {seconds['full'] / seconds['depth only']:.2f}x the frames/s")
 
-  predictor = inference.make_predictor(cfg, variables)
   batch = args.video_batch
-  images = np.zeros((batch, args.height, args.width, 3), np.uint8)
-  model_rate = batch / best_time(lambda: predictor(images), args.reps)
+  predictors = {name: inference.make_predictor(cfg, variables, outputs=outputs) for name, outputs in VARIANTS.items()}
+  frames = np.zeros((batch, args.height, args.width, 3), np.uint8)
+  model_rates = {name: batch / t for name, t in best_times({name: lambda p=p: p(frames) for name, p in
+                                                            predictors.items()}, args.reps).items()}
   with tempfile.TemporaryDirectory() as tmp:
     video = pathlib.Path(tmp) / "clip.mp4"
     write_video(video, args.video_frames, args.height, args.width)
     parser = argparse.ArgumentParser()
     predict_cli.add_arguments(parser)
-    run_args = parser.parse_args(["--checkpoint", "benchmark", "--input", str(video), "--out",
-                                  str(pathlib.Path(tmp) / "out"), "--batch-size", str(batch)])
-    start = time.perf_counter()
-    predict_cli.predict(run_args, cfg, predictor)
-    seconds = time.perf_counter() - start
-  rate = args.video_frames / seconds
-  print(f"predict end to end ({args.video_frames} frames, batch {batch}, decode + model + write): "
-        f"{rate:.2f} frames/s; model call alone (predict's, with transfer) {model_rate:.2f} frames/s "
-        f"({100 * rate / model_rate:.0f}%)")
+    seconds = {}
+    for name, predictor in predictors.items():     # compiled already: the model calls above had this shape
+      run_args = parser.parse_args(["--checkpoint", "benchmark", "--input", str(video), "--out",
+                                    str(pathlib.Path(tmp) / f"out_{len(seconds)}"), "--batch-size", str(batch),
+                                    "--outputs", PREDICT_OUTPUTS[name]])
+      start = time.perf_counter()
+      predict_cli.predict(run_args, cfg, predictor)
+      seconds[name] = time.perf_counter() - start
+  for name in VARIANTS:
+    rate = args.video_frames / seconds[name]
+    print(f"predict end to end, {name:10s} ({args.video_frames} frames, batch {batch}, decode + field of view + model "
+          f"+ write): {rate:.2f} frames/s; model call alone (predict's, with transfer) {model_rates[name]:.2f} "
+          f"frames/s ({100 * rate / model_rates[name]:.0f}%)")
+  print(f"predict end to end: depth only / full = {seconds['full'] / seconds['depth only']:.2f}x the frames/s")
 
 
 if __name__ == "__main__":

@@ -40,8 +40,8 @@ class Report:
 
   def summary(self) -> str:
     lines = ", ".join(f"{k}: {v}" for k, v in self.split_lines.items())
-    return (f"{self.sequences} sequence(s), {self.frames} frame(s); split lines {lines}; "
-            f"{len(self.skipped)} bad item(s) skipped")
+    return (f"{self.sequences} sequence(s), {self.frames} frame(s); " + (f"split lines {lines}; " if lines else "")
+            + f"{len(self.skipped)} bad item(s) skipped")
 
 
 def bad_item(report: Report, skip_bad: bool, message: str, error=ValueError):
