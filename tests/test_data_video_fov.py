@@ -119,3 +119,23 @@ def test_folder_ground_truth_depth_and_poses(tmp_path):
   np.save(root / "poses.npy", np.zeros((5, 4, 4)))
   with pytest.raises(ValueError, match=r"poses.npy': shape \(5, 4, 4\), expected .* \[6, 4, 4\]"):
     build_dataset("folder", str(root), "test", 16, 20, (0,), augment=False)
+
+
+def test_the_mask_follows_a_flip_and_reaches_the_training_batches(tmp_path):
+  from delightmono_jax.data import pipeline
+  root = tmp_path / "frames"
+  trees.make_folder(str(root), frames=6, height=16, width=20)
+  mask = np.zeros((16, 20), bool)
+  mask[2:14, 1:12] = True                                   # off-centre: its mirror image differs
+  fov_mask.write(str(root / "mask.png"), mask)
+  ds = build_dataset("folder", str(root), "train", 16, 20, (0, -1, 1), augment=True)
+  plain = build_dataset("folder", str(root), "train", 16, 20, (0, -1, 1), augment=False)[0]
+  flips = set()
+  for seed in range(12):
+    item = ds.sample(0, np.random.default_rng(seed))
+    flipped = item["K"][0, 2] != plain["K"][0, 2]
+    np.testing.assert_array_equal(item["fov_mask"][..., 0], mask[:, ::-1] if flipped else mask)
+    flips.add(bool(flipped))
+  assert flips == {True, False}
+  batch = next(pipeline.train_iterator(ds, 2, seed=0))
+  assert batch["fov_mask"].shape == (2, 16, 20, 1) and batch["fov_mask"].dtype == np.uint8

@@ -162,6 +162,20 @@ def test_mixed_sizes_fail_and_leave_nothing(tmp_path, model):
   assert sorted(p.name for p in tmp_path.iterdir()) == ["frames"]
 
 
+def test_the_progress_line_counts_frames_per_second_and_the_eta_from_the_first_batch(monkeypatch):
+  import io
+  clock = iter([100.0, 104.0, 106.0])       # the first batch ends at 100 s (it compiles), then 2 s per batch
+  monkeypatch.setattr(predict_cli.time, "perf_counter", lambda: next(clock))
+  stream = io.StringIO()
+  progress = predict_cli.Progress(20, stream)
+  progress.update(4)
+  assert stream.getvalue().endswith("4/20 - frames/s ETA --:--:--")
+  progress.update(4)
+  assert stream.getvalue().endswith("8/20 1.00 frames/s ETA 00:00:12")
+  progress.update(4)
+  assert stream.getvalue().endswith("12/20 1.33 frames/s ETA 00:00:06")
+
+
 def test_bad_inputs_give_clear_errors(tmp_path, model):
   cfg, _, predictor = model
   bad_video = tmp_path / "broken.mp4"
@@ -181,6 +195,11 @@ def test_bad_inputs_give_clear_errors(tmp_path, model):
     with pytest.raises(ValueError, match=message):
       predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o3"), "--scale", scale]), cfg,
                           predictor)
+  (tmp_path / "gt").mkdir()
+  np.save(tmp_path / "gt" / "000000.npy", np.ones((48, 60), np.float32))
+  with pytest.raises(FileNotFoundError, match=r"ground-truth depth '.*gt/000001.npy' \(or .png\) does not exist"):
+    predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o4"), "--scale", "median-gt",
+                               "--gt-depth", str(tmp_path / "gt")]), cfg, predictor)
   (tmp_path / "full").mkdir()
   (tmp_path / "full" / "x").write_text("x")
   with pytest.raises(ValueError, match="not an empty folder"):

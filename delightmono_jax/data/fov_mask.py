@@ -18,7 +18,8 @@ DARK_LEVEL = 20        # of 255, the brightest channel: the border of compressed
 BRIGHT_SHARE = 0.1     # a pixel brighter than DARK_LEVEL in more than this share of the frames images the scene
 MARGIN = 2             # pixels the cleaned mask is shrunk by
 MIN_COVERAGE = 0.05    # below this share of the frame the estimate is refused: the video is too dark to tell
-MAX_SAMPLES = 100      # frames read for an estimate, evenly spaced
+MAX_SAMPLES = 100      # frames read for an estimate, evenly spaced ...
+MAX_SCANNED = 3000     # ... over a video's first frames at most (two minutes at 25 fps: the view is static)
 
 
 def estimate(frames: Iterable[np.ndarray], source: str, dark_level: int = DARK_LEVEL,
@@ -68,20 +69,21 @@ def evenly_spaced(count: int, samples: int = MAX_SAMPLES) -> list[int]:
 
 
 def video_frames(path: str, samples: int = MAX_SAMPLES):
-  """Up to ``samples`` evenly spaced frames of a video, uint8 RGB, read in one pass (skipped frames are only
-  grabbed, not converted)."""
+  """Up to ``samples`` frames of a video evenly spaced over its first ``MAX_SCANNED``, uint8 RGB, read in one pass
+  (skipped frames are only grabbed, not converted)."""
   capture = cv2.VideoCapture(path)
   try:
     if not capture.isOpened():
       raise ValueError(f"video {path!r} cannot be opened by OpenCV")
-    wanted = set(evenly_spaced(max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 1), samples))
-    index = 0
-    while capture.grab():
+    count = min(max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 1), MAX_SCANNED)
+    wanted = set(evenly_spaced(count, samples))
+    for index in range(max(wanted) + 1):
+      if not capture.grab():
+        return
       if index in wanted:
         ok, frame = capture.retrieve()
         if ok:
           yield cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-      index += 1
   finally:
     capture.release()
 

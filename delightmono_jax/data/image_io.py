@@ -51,8 +51,10 @@ def read_depth_file(stem: str) -> np.ndarray:
     if depth.ndim != 2 or depth.dtype.kind not in "fiu":
       raise ValueError(f"ground-truth depth {stem + '.npy'!r} has shape {depth.shape} and dtype {depth.dtype}, "
                        "expected a 2-D array of numbers [H, W]")
-  else:
+  elif os.path.isfile(stem + ".png"):
     depth = read_depth_png(stem + ".png", DEPTH_PNG_SCALE)
+  else:
+    raise FileNotFoundError(f"ground-truth depth {stem + '.npy'!r} (or .png) does not exist")
   depth = depth.astype(np.float32)
   return np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
 
