@@ -73,7 +73,21 @@ def _pilot_rows(offsets_and_rates) -> tuple[Row, ...]:
                for o, lr in offsets_and_rates)
 
 
+# The comparison budget, fixed by the pilots before the first comparison run, the same for every row: the
+# renderer's poses instead of the pose net (the pilot: from random weights the pose net learns nothing in 1000
+# steps, not even given the true depth, while the depth net given the true poses halves the flat wall's abs_rel in
+# 500; `python -m benchmarks.learnability`), frame offsets +-1 as in the paper, 1500 steps of batch 4 at 128x160
+# (4.3 epochs of the 1408 training snippets), lr 1e-4 times 0.3 after 3 epochs (step 1056).
+COMPARISON = ("train.pose_source=ground_truth", "data.frame_offsets=(0,-1,1)", "train.max_steps=1500",
+              "train.validate_every=250", "optim.learning_rate=1e-4", "optim.decay_every_epochs=3")
+ABLATIONS = ("ablation_no_pe_reflectance", "ablation_no_degradation", "ablation_no_reconstruction",
+             "ablation_no_ratio")
+
 STUDIES = {
+    "main": Study(NOISELESS, (Row("monodepth2_r18", "monodepth2_r18.py"), Row("delightmono_r18", "delightmono_r18.py")),
+                  (0, 1), COMPARISON, "the Monodepth2 baseline against DeLightMono (the paper's Tables 2 and 3)"),
+    "ablations": Study(NOISELESS, tuple(Row(name, f"{name}.py") for name in ABLATIONS), (0,), COMPARISON,
+                       "the paper's Table 3: the full model with one of its four terms off"),
     "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
                          "the baseline on the preset's noisy frames: does it learn at all?"),
     "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),

@@ -101,6 +101,11 @@ class TrainConfig:
   val_max_batches: int = 0            # 0: the whole val split
   init_weights: str = ""              # an `import-weights` checkpoint to start from (ImageNet / Monodepth2)
   evaluate_test: bool = True          # evaluate the test split when training ends
+  # "network": the pose net (the paper). "ground_truth": the dataset's poses (poses.npy; an oracle for studies on
+  # the synthetic endoscope, or a tracked scope): the pose net is then neither run nor trained.
+  pose_source: str = "network"
+  ground_truth_pose_scale: float = 0.01  # multiplies ground-truth translations into the depth net's units: the
+                                         # sigmoid's 0.1-100 range then holds depths of 10-10000 mm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -283,6 +288,8 @@ def _rules() -> dict:
       "data.protocol": _one_of(("", *protocols.PRESETS)),
       "train.batch_size": _at_least(1), "train.epochs": _at_least(1), "train.log_every": _at_least(1),
       "train.keep_checkpoints": _at_least(1),
+      "train.pose_source": _one_of(("network", "ground_truth")),
+      "train.ground_truth_pose_scale": (lambda v: v > 0, "> 0"),
   }
 
 
@@ -323,6 +330,9 @@ def validate(cfg: Config) -> None:
       problems.append(f"{key}={value!r} (expected {problem})")
   if not problems and cfg.loss.ratio_lo >= cfg.loss.ratio_hi:
     problems.append(f"loss.ratio_lo={cfg.loss.ratio_lo!r} (expected < loss.ratio_hi={cfg.loss.ratio_hi!r})")
+  if not problems and cfg.train.pose_source == "ground_truth" and cfg.data.dataset != "synthetic":
+    problems.append(f"train.pose_source='ground_truth' (expected 'network' for data.dataset={cfg.data.dataset!r}: only "
+                    "the synthetic endoscope has ground-truth poses)")
   if not problems and cfg.model.max_depth and cfg.model.max_depth <= cfg.model.min_depth:
     problems.append(f"model.max_depth={cfg.model.max_depth!r} (expected 0 or > model.min_depth="
                     f"{cfg.model.min_depth!r})")

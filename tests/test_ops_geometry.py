@@ -184,3 +184,22 @@ def test_depth_with_channels_and_mismatched_sizes_raise():
     geometry.inverse_warp(jnp.zeros((1, 4, 4, 3)), jnp.ones((1, 8, 8, 1)), jnp.eye(4)[None], _K(1))
   with pytest.raises(ValueError, match="T: got shape"):
     geometry.inverse_warp(jnp.zeros((1, 4, 4, 3)), jnp.ones((1, 4, 4, 1)), jnp.eye(3)[None], _K(1))
+
+
+def test_relative_transforms_map_the_target_camera_into_each_source():
+  rng = np.random.default_rng(3)
+  poses = np.tile(np.eye(4), (2, 3, 1, 1))
+  for b in range(2):
+    for f in range(3):
+      poses[b, f, :3, :3], poses[b, f, :3, 3] = _numpy_rodrigues(rng.normal(size=3) * 0.2), rng.normal(size=3) * 10
+  T = np.asarray(geometry.relative_transforms(jnp.asarray(poses, jnp.float32), 0.01))
+  assert T.shape == (2, 2, 4, 4)
+  point_world = np.array([1.0, -2.0, 30.0, 1.0])
+  for b in range(2):
+    in_target = np.linalg.inv(poses[b, 0]) @ point_world
+    for s in range(2):
+      in_source = np.linalg.inv(poses[b, s + 1]) @ point_world
+      # rotation as is, translation scaled: a point at 0.01 x its distance lands at 0.01 x its source position
+      np.testing.assert_allclose(T[s, b, :3, :3] @ (0.01 * in_target[:3]) + T[s, b, :3, 3], 0.01 * in_source[:3],
+                                 atol=1e-5)
+

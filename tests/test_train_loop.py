@@ -101,3 +101,34 @@ def test_relative_workdir_trains_checkpoints_and_restores(dataset, tmp_path, mon
 def test_a_leftover_temporary_checkpoint_does_not_block_a_fresh_run(dataset, tmp_path):
   (tmp_path / "w" / "checkpoints" / "30.orbax-checkpoint-tmp").mkdir(parents=True)
   assert int(loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks()).state.step) == 2
+
+
+def test_ground_truth_poses_drive_the_warp_and_leave_the_pose_net_untrained(dataset, tmp_path):
+  from delightmono_jax.data import build_dataset
+  from delightmono_jax.train import forward
+  cfg = dataclasses.replace(_cfg(3), train=dataclasses.replace(_cfg(3).train, pose_source="ground_truth",
+                                                               ground_truth_pose_scale=0.01))
+  networks = tiny_networks()
+  result = loop.train(cfg, tmp_path / "w", dataset, networks=networks)
+  initial = init_variables(networks, jax.random.split(jax.random.PRNGKey(cfg.train.seed))[0], 32, 32)
+  trained = jax.device_get(result.state.params)
+  for a, b in zip(jax.tree.leaves(trained["pose"]), jax.tree.leaves(initial["pose"]["params"]), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert not all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
+                 zip(jax.tree.leaves(trained["depth"]), jax.tree.leaves(initial["depth"]["params"])))
+  # the transforms the losses warp with are the dataset's, translations scaled
+  train_ds = build_dataset("synthetic", dataset, "train", 32, 32, frame_offsets=(0, -1, 1), poses=True)
+  item = train_ds[0]
+  assert "depth_gt" not in item and item["pose_gt"].shape == (3, 4, 4)
+  batch = {k: jax.numpy.asarray(item[k])[None] for k in ("images", "images_aug", "K", "pose_gt", "fov_mask")}
+  outputs, _ = forward.forward(networks, config_lib.resolve(cfg), initial, batch, train=False)
+  for s in (1, 2):
+    expected = np.linalg.inv(item["pose_gt"][s]) @ item["pose_gt"][0]
+    expected[:3, 3] *= 0.01
+    np.testing.assert_allclose(np.asarray(outputs["T"][s - 1, 0]), expected, atol=1e-5)
+
+
+def test_ground_truth_poses_need_a_dataset_that_has_them():
+  with pytest.raises(ValueError, match="only the synthetic endoscope has ground-truth poses"):
+    config_lib.validate(dataclasses.replace(_cfg(2), data=dataclasses.replace(_cfg(2).data, dataset="scared"),
+                                            train=dataclasses.replace(_cfg(2).train, pose_source="ground_truth")))

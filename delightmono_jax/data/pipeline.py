@@ -67,7 +67,8 @@ class _Augmented:
     self.dataset = dataset
 
   def __call__(self, index, rng):
-    return load_sample(self.dataset, index, rng if self.dataset.augment else None, TRAIN_KEYS)
+    keys = TRAIN_KEYS + (("pose_gt",) if self.dataset.poses else ())
+    return load_sample(self.dataset, index, rng if self.dataset.augment else None, keys)
 
 
 def train_dataset(dataset, batch_size: int, seed: int, shard_by_process: bool = True, num_epochs=None,

@@ -36,7 +36,7 @@ class FrameSequenceDataset:
   """Random-access dataset of frame snippets; ``len(ds)``, ``ds[i] -> item`` (see the module docstring)."""
 
   def __init__(self, samples: list[Sample], height: int, width: int, frame_offsets=(0, -1, 1),
-               augment: bool = False, ground_truth: bool = False, skip_bad: bool = False):
+               augment: bool = False, ground_truth: bool = False, skip_bad: bool = False, poses: bool = False):
     if height <= 0 or width <= 0:
       raise ValueError(f"height and width must be positive, got {height}x{width}")
     if 0 not in frame_offsets:
@@ -44,6 +44,7 @@ class FrameSequenceDataset:
     self.height, self.width = int(height), int(width)
     self.frame_offsets = tuple(int(o) for o in frame_offsets)
     self.augment, self.ground_truth, self.skip_bad = bool(augment), bool(ground_truth), bool(skip_bad)
+    self.poses = bool(poses)   # pose_gt in every item, ground truth or not (training on the dataset's poses)
     self.skipped: list[str] = []
     self._sizes: dict[str, tuple[int, int]] = {}
     self.samples = [s for s in samples if self._frames_exist(s)]
@@ -85,6 +86,11 @@ class FrameSequenceDataset:
   def frame_exists(self, sequence: str, frame: int, side: str) -> bool:
     return os.path.isfile(self.frame_path(sequence, frame, side))
 
+  def poses_of(self, sample: Sample) -> np.ndarray:
+    """``[F, 4, 4]`` camera-to-world poses of the sample's frames (``frame_offsets`` order)."""
+    raise ValueError(f"{type(self).__name__} has no ground-truth poses ({sample.where()}); "
+                     "train.pose_source=ground_truth needs a dataset with poses (the synthetic endoscope)")
+
   def reference_size(self, sequence: str) -> tuple[int, int]:
     """(height, width) every frame of ``sequence`` must have: by default that of its first listed frame."""
     if sequence not in self._sizes:
@@ -121,6 +127,8 @@ class FrameSequenceDataset:
     item = {"K": k, "fov_mask": fov_item.astype(np.uint8)[..., None], "index": np.int64(index)}
     if self.ground_truth:
       item.update(self._ground_truth(s, cropped_hw, fov))
+    if self.poses and "pose_gt" not in item:
+      item["pose_gt"] = self.poses_of(s)
     draw = augment_lib.draw(rng) if rng is not None else None
     if draw is not None and draw.flip:
       frames = augment_lib.flip_horizontal(frames, 2)
@@ -181,13 +189,13 @@ class SplitDataset(FrameSequenceDataset):
   """A dataset rooted at ``root`` whose samples are the lines of ``root/splits/{split}_files.txt``."""
 
   def __init__(self, root: str, split: str, height: int, width: int, frame_offsets=(0, -1, 1),
-               augment: bool = False, ground_truth: bool = False, skip_bad: bool = False):
+               augment: bool = False, ground_truth: bool = False, skip_bad: bool = False, poses: bool = False):
     self.root, self.split = root, split
     self.split_file = splits.split_path(root, split)
     self._cameras = {}
     samples = splits.read_split(self.split_file)
     self.listed = len(samples)      # the split's lines, before any skip
-    super().__init__(samples, height, width, frame_offsets, augment, ground_truth, skip_bad)
+    super().__init__(samples, height, width, frame_offsets, augment, ground_truth, skip_bad, poses)
 
   def intrinsics_json(self, sequence: str):
     """``root/sequence/intrinsics.json`` -> (normalised K, (height, width)), read once."""

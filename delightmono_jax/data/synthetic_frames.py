@@ -37,8 +37,11 @@ class SyntheticDataset(SplitDataset):
       maps = image_io.read_npz(maps_path, ("albedo", "illumination"), "ground-truth maps")
       gt["albedo_gt"] = maps["albedo"].astype(np.float32)
       gt["illumination_gt"] = maps["illumination"].astype(np.float32)
-    poses_path = os.path.join(self.root, seq, "poses.npy")
-    if os.path.isfile(poses_path):
-      poses = image_io.read_npy(poses_path, "ground-truth poses", mmap_mode="r")
-      gt["pose_gt"] = np.stack([poses[n + o] for o in self.frame_offsets]).astype(np.float32)
+    if os.path.isfile(os.path.join(self.root, seq, "poses.npy")):
+      gt["pose_gt"] = self.poses_of(sample)
     return gt
+
+  def poses_of(self, sample):
+    poses = image_io.read_npy(os.path.join(self.root, sample.sequence, "poses.npy"), "ground-truth poses",
+                              mmap_mode="r")
+    return np.stack([poses[sample.frame + o] for o in self.frame_offsets]).astype(np.float32)

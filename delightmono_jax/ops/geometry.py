@@ -54,6 +54,15 @@ def transformation_from_parameters(axisangle: jax.Array, translation: jax.Array,
   return jnp.concatenate([top, bottom], axis=-2)
 
 
+def relative_transforms(poses: jax.Array, translation_scale: float = 1.0) -> jax.Array:
+  """Camera-to-world ``poses [B, F, 4, 4]`` (frame 0 the target) -> ``T_t_to_s = inv(pose_s) @ pose_t``
+  ``[F-1, B, 4, 4]`` for each source, translations multiplied by ``translation_scale``."""
+  check_shape("poses", poses, "[B, F, 4, 4]", rank=4)
+  relative = jnp.linalg.inv(poses[:, 1:]) @ poses[:, :1]
+  relative = relative.at[..., :3, 3].multiply(translation_scale)
+  return jnp.moveaxis(relative, 1, 0)
+
+
 def pixel_grid(height: int, width: int, dtype=jnp.float32) -> jax.Array:
   """Homogeneous pixel centres ``[H, W, 3]`` = (u, v, 1)."""
   v, u = jnp.meshgrid(jnp.arange(height, dtype=dtype), jnp.arange(width, dtype=dtype), indexing="ij")

@@ -62,4 +62,5 @@ def split_exists(path: str, split: str) -> bool:
 
 def make_dataset(cfg, path: str, split: str, augment: bool):
   return build_dataset(cfg.data.dataset, path, split, cfg.data.height, cfg.data.width,
-                       frame_offsets=tuple(cfg.data.frame_offsets), augment=augment)
+                       frame_offsets=tuple(cfg.data.frame_offsets), augment=augment,
+                       **({"poses": True} if cfg.train.pose_source == "ground_truth" else {}))

@@ -24,6 +24,8 @@ def evaluate_test_split(result, data_arg: str | None = None) -> dict | None:
                             "--batch-size", str(cfg.train.batch_size), "--out", str(result.workdir / "eval" / "test")])
   variables = merge_variables(result.state.params, result.state.batch_stats)
   predictor = make_predictor(cfg, variables, "train state")
-  pose_predictor = make_pose_predictor(cfg, variables, "train state", check=False)
+  # a pose net that was never trained (train.pose_source=ground_truth) is not scored
+  pose_predictor = (make_pose_predictor(cfg, variables, "train state", check=False)
+                    if cfg.train.pose_source == "network" else None)
   print(f"test split of {path}:")
   return evaluate_cli.evaluate(args, cfg, predictor, pose_predictor)

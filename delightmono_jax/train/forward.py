@@ -52,14 +52,18 @@ def forward(networks, cfg, variables: dict, batch: dict, train: bool) -> tuple[d
   b, num_frames, height, width, _ = frames_aug.shape
   stats = {}
   disps, stats["depth"] = _apply(networks.depth, variables["depth"], frames_aug[:, 0], train)
-  (axisangle, translation), stats["pose"] = _apply(networks.pose, variables["pose"],
-                                                  pose_pairs(frames_aug, offsets), train)
-  num_sources = num_frames - 1
-  axisangle = axisangle.reshape(num_sources, b, 3)
-  translation = translation.reshape(num_sources, b, 3)
-  transforms = [geometry.transformation_from_parameters(axisangle[i], translation[i], invert=offsets[i + 1] < 0)
-                for i in range(num_sources)]
-  outputs = {"disps": disps, "T": jnp.stack(transforms)}
+  if cfg.train.pose_source == "ground_truth":
+    transforms = geometry.relative_transforms(batch["pose_gt"], cfg.train.ground_truth_pose_scale)
+  else:
+    (axisangle, translation), stats["pose"] = _apply(networks.pose, variables["pose"],
+                                                    pose_pairs(frames_aug, offsets), train)
+    num_sources = num_frames - 1
+    axisangle = axisangle.reshape(num_sources, b, 3)
+    translation = translation.reshape(num_sources, b, 3)
+    transforms = jnp.stack([geometry.transformation_from_parameters(axisangle[i], translation[i],
+                                                                    invert=offsets[i + 1] < 0)
+                            for i in range(num_sources)])
+  outputs = {"disps": disps, "T": transforms}
   need_light, reflect = needs(cfg.loss)
   if reflect:
     reflectance, _ = _apply(networks.reflectance, variables["reflectance"], frames_aug[:, 0], train)

@@ -23,6 +23,16 @@ from delightmono_jax.train.step import make_train_step
 TRAIN_KEYS = ("images", "images_aug", "K", "fov_mask")
 
 
+def train_keys(cfg) -> tuple[str, ...]:
+  """The batch keys the step reads: the frames, K, the field of view, and the poses when training on them."""
+  return TRAIN_KEYS + (("pose_gt",) if cfg.train.pose_source == "ground_truth" else ())
+
+
+def idle_groups(cfg) -> tuple[str, ...]:
+  """The groups that get no gradient: those without an enabled term, and the pose net under ground-truth poses."""
+  return loss_terms.idle_groups(cfg.loss) + (("pose",) if cfg.train.pose_source == "ground_truth" else ())
+
+
 class NonFiniteLossError(TrainingFailed):
   """A step produced a non-finite loss or gradient (or most steps were skipped as such); the state was saved."""
 
@@ -83,7 +93,7 @@ def validate(cfg, variables, dataset, eval_terms, predictor) -> dict:
     if cfg.train.val_max_batches and i >= cfg.train.val_max_batches:
       break
     real = int(np.sum(batch["mask"]))
-    terms = jax.device_get(eval_terms(variables, {k: batch[k] for k in TRAIN_KEYS}, jax.random.PRNGKey(i)))
+    terms = jax.device_get(eval_terms(variables, {k: batch[k] for k in train_keys(cfg)}, jax.random.PRNGKey(i)))
     for name, value in terms.items():
       totals[name] = totals.get(name, 0.0) + float(value) * real
     count += real
@@ -155,7 +165,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   total_steps = cfg.train.max_steps or cfg.train.epochs * steps_per_epoch
 
   networks = networks or models.build_networks(cfg.model)
-  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=loss_terms.idle_groups(cfg.loss))
+  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=idle_groups(cfg))
   init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
   rep = sharding.replicated(mesh)
   state = jax.jit(lambda: create_train_state(initial_variables(networks, cfg, init_rng), tx, state_rng),
@@ -196,7 +206,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   try:
     for step in range(start, total_steps):
       batch = next(iterator)
-      state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in TRAIN_KEYS}, mesh))
+      state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in train_keys(cfg)}, mesh))
       done = step + 1
       if step == start:
         logger.first_step_done(done)

@@ -1,0 +1,116 @@
+"""What a trained DeLightMono model does inside: each term's gradient on each network, the learnt light fields, and
+the decomposition next to the renderer's ground truth.
+
+On ``--frames`` evenly spaced snippets of a split (no augmentation), with the checkpoint's config and the networks
+in training mode (as the step sees them):
+- every enabled term's value and the norm of its gradient on each parameter group (the routed gradients the train
+  step applies: ``train.step.loss_and_aux``, one ``jax.grad`` per term);
+- the light field's theta and centre (mean and spread over the frames), and the Pearson correlation of L, of
+  L * A and of R with the ground-truth illumination and albedo (grey, valid pixels);
+- ``--out PNG``: one row per frame: input | R | L | attenuation A | R L A | the degraded input | gt albedo |
+  gt illumination (each map scaled to its own 99th percentile).
+
+  python -m benchmarks.ird_diagnostics --checkpoint WORKDIR --data DIR [--split test] [--frames 8] [--out FILE.png]
+"""
+import argparse
+
+import delightmono_jax  # noqa: F401  (XLA flags before JAX initialises)
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from delightmono_jax import config as config_lib
+from delightmono_jax import models
+from delightmono_jax.data import build_dataset
+from delightmono_jax.ops import illumination
+from delightmono_jax.ops.metrics import disp_to_depth
+from delightmono_jax.train import forward as forward_lib
+from delightmono_jax.train import loss_terms
+from delightmono_jax.train.checkpoint import restore_for_inference
+from delightmono_jax.train.loop import train_keys
+from delightmono_jax.train.step import loss_and_aux
+
+
+def _pearson(a, b, mask) -> float:
+  a, b = np.asarray(a, np.float64)[mask], np.asarray(b, np.float64)[mask]
+  return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
+
+
+def _tile(image) -> np.ndarray:
+  image = np.asarray(image, np.float32)
+  image = image / max(float(np.percentile(image, 99)), 1e-6)
+  image = np.clip(image, 0, 1)
+  image = np.repeat(image[..., None], 3, -1) if image.ndim == 2 else (
+      np.repeat(image, 3, -1) if image.shape[-1] == 1 else image)
+  return np.round(image[..., ::-1] * 255).astype(np.uint8)
+
+
+def main(argv=None) -> None:
+  parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+  parser.add_argument("--checkpoint", required=True)
+  parser.add_argument("--data", required=True)
+  parser.add_argument("--split", default="test")
+  parser.add_argument("--frames", type=int, default=8)
+  parser.add_argument("--out", help="PNG of the decomposition panel")
+  args = parser.parse_args(argv)
+  cfg, variables = restore_for_inference(args.checkpoint)
+  cfg = config_lib.resolve(cfg)
+  networks = models.build_networks(cfg.model)
+  dataset = build_dataset("synthetic", args.data, args.split, cfg.data.height, cfg.data.width,
+                          frame_offsets=tuple(cfg.data.frame_offsets), augment=False, ground_truth=True)
+  items = [dataset[int(i)] for i in np.linspace(0, len(dataset) - 1, args.frames).astype(int)]
+  batch = {k: jnp.asarray(np.stack([it[k] for it in items])) for k in train_keys(cfg)}
+  params = {g: v["params"] for g, v in variables.items()}
+  stats = {g: v["batch_stats"] for g, v in variables.items() if "batch_stats" in v}
+  rng = jax.random.PRNGKey(0)
+  terms = loss_and_aux(params, stats, batch, rng, networks, cfg)[1][0]
+  print(f"{args.checkpoint}: {args.frames} snippets of split {args.split!r}; term values and the norms of their "
+        "routed gradients per group (weighted as in the loss)")
+  print(f"| term | value | weight | {' | '.join(models.GROUPS)} |")
+  print("| --- | --- | --- |" + " --- |" * len(models.GROUPS))
+  for name in terms:
+    weight = getattr(cfg.loss, f"w_{name}")
+    grads = jax.grad(lambda p, n=name: weight * loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0][n])(params)
+    norms = [float(jnp.sqrt(sum(jnp.sum(x.astype(jnp.float32) ** 2) for x in jax.tree.leaves(grads[g]))))
+             for g in models.GROUPS]
+    print(f"| {name} | {float(terms[name]):.5f} | {weight:g} | " + " | ".join(f"{n:.3e}" for n in norms) + " |")
+
+  outputs, _ = forward_lib.forward(networks, cfg, variables, batch, train=False)
+  need_light, _ = forward_lib.needs(cfg.loss)
+  if not need_light:
+    return
+  theta, center = np.asarray(outputs["theta"]), np.asarray(outputs["center"])
+  print(f"light field: theta {theta.mean():.3f} +- {theta.std():.3f}, centre x {center[:, 0].mean():.3f} +- "
+        f"{center[:, 0].std():.3f}, y {center[:, 1].mean():.3f} +- {center[:, 1].std():.3f}")
+  depth = disp_to_depth(outputs["disps"][0], cfg.model.min_depth, cfg.model.max_depth)[1]
+  attenuation = np.asarray(illumination.attenuation(depth, cfg.loss.beta, cfg.loss.attenuation_sign))
+  light = np.asarray(outputs["light"])
+  reflectance = np.asarray(outputs["reflectance"][0]) if "reflectance" in outputs else None
+  degraded = np.asarray(loss_terms.degraded_input(outputs, batch, cfg))
+  scores = {"L": [], "L*A": [], "R": []}
+  rows = []
+  for i, item in enumerate(items):
+    valid = item["illumination_gt"] > 0
+    scores["L"].append(_pearson(light[i, ..., 0], item["illumination_gt"], valid))
+    scores["L*A"].append(_pearson(light[i, ..., 0] * attenuation[i, ..., 0], item["illumination_gt"], valid))
+    image = np.asarray(item["images"][0], np.float32)
+    tiles = [image]
+    if reflectance is not None:
+      scores["R"].append(_pearson(reflectance[i].mean(-1), item["albedo_gt"].mean(-1), valid))
+      tiles += [reflectance[i]]
+    tiles += [light[i], attenuation[i]]
+    if reflectance is not None:
+      tiles += [reflectance[i] * light[i] * attenuation[i]]
+    tiles += [degraded[i], item["albedo_gt"], item["illumination_gt"]]
+    rows.append(np.concatenate([_tile(t) for t in tiles], axis=1))
+  print("Pearson correlation with the ground truth (valid pixels, mean over frames): "
+        + ", ".join(f"{k} {np.nanmean(v):.3f}" for k, v in scores.items() if v)
+        + " (L and L*A against the illumination map, R against the albedo, grey)")
+  if args.out:
+    cv2.imwrite(args.out, np.concatenate(rows, axis=0))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+  main()
