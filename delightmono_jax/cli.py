@@ -19,6 +19,7 @@ COMMANDS = {
     "synth": ("delightmono_jax.data.synthetic.cli", "render the built-in synthetic endoscope dataset"),
     "prepare": ("delightmono_jax.data.prepare_cli", "convert SCARED, Hamlyn or a video into the project's layout"),
     "import-weights": ("delightmono_jax.weights.cli", "convert torchvision / Monodepth2 weights to a checkpoint"),
+    "configs": ("delightmono_jax.configs_cli", "list the shipped configs (use one with --config NAME)"),
     "train": ("delightmono_jax.train.cli", "train a config (DeLightMono, the baseline or an ablation)"),
     "evaluate": ("delightmono_jax.eval.evaluate_cli", "score a checkpoint on a split under a named protocol"),
     "predict": ("delightmono_jax.eval.predict_cli", "run a checkpoint over frames or a video; depth, maps, point clouds"),

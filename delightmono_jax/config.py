@@ -13,10 +13,10 @@ import hashlib
 import importlib.util
 import json
 import math
-import pathlib
 import re
 from typing import Any
 
+from delightmono_jax import config_files
 from delightmono_jax.errors import UserError
 
 
@@ -27,7 +27,7 @@ class ModelConfig:
   illumination_layers: int = 18
   scales: tuple[int, ...] = (0, 1, 2, 3)
   pose_scale: float = 0.01            # Monodepth2; AF-SfMLearner uses 0.001
-  min_depth: float = 0.1              # disparity range of the sigmoid head (DESIGN.md section 2)
+  min_depth: float = 0.1              # disparity range of the sigmoid head (docs/conventions.md)
   max_depth: float = 0.0              # 0: the protocol's model_max_depth (150 SCARED/Hamlyn, 100 synthetic)
   reflectance_channels: int = 64      # RetinexNet's decomposition net width
   reflectance_layers: int = 5
@@ -36,7 +36,7 @@ class ModelConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LossConfig:
-  """Weights and switches of every term (DESIGN.md section 3); a switched-off term is not computed."""
+  """Weights and switches of every term (docs/losses.md); a switched-off term is not computed."""
   use_pe_image: bool = True
   use_smoothness: bool = True
   use_pe_reflectance: bool = True
@@ -122,10 +122,9 @@ SECTIONS = (Config, ModelConfig, LossConfig, OptimConfig, DataConfig, TrainConfi
 
 
 def load_config(path: str, overrides=()) -> Config:
-  """Imports ``get_config()`` from a config file, applies ``key=value`` overrides, validates and resolves."""
-  file = pathlib.Path(path)
-  if not file.is_file():
-    raise FileNotFoundError(f"config file {path!r} does not exist")
+  """Imports ``get_config()`` from a config file (or the shipped config named ``path``), applies ``key=value``
+  overrides, validates and resolves."""
+  file = config_files.find(path)
   spec = importlib.util.spec_from_file_location(f"delightmono_config_{file.stem}", file)
   module = importlib.util.module_from_spec(spec)
   try:

@@ -3,6 +3,7 @@ import pathlib
 
 import pytest
 
+from delightmono_jax import cli, config_files
 from delightmono_jax import config as config_lib
 from delightmono_jax.train.loss_terms import enabled_terms
 
@@ -52,7 +53,7 @@ def test_overrides_are_typed_and_unknown_keys_are_named():
     config_lib.load_config(str(CONFIGS / "tiny.py"), ["loss.betta=0.3"])
   with pytest.raises(ValueError, match="expected int"):
     config_lib.load_config(str(CONFIGS / "tiny.py"), ["train.max_steps=many"])
-  with pytest.raises(FileNotFoundError, match="nope.py"):
+  with pytest.raises(FileNotFoundError, match="'configs/nope.py' does not exist, and no shipped config"):
     config_lib.load_config("configs/nope.py")
 
 
@@ -63,3 +64,37 @@ def test_config_round_trips_through_its_dict_and_fingerprint_tracks_the_model():
   assert config_lib.model_fingerprint(other) != config_lib.model_fingerprint(cfg)
   assert config_lib.model_fingerprint(config_lib.apply_overrides(cfg, ["loss.beta=0.5"])) == \
       config_lib.model_fingerprint(cfg)
+
+
+def test_every_config_file_is_shipped_and_loads_by_name(tmp_path, monkeypatch):
+  monkeypatch.chdir(tmp_path)   # outside the checkout: a name cannot be a relative path here
+  files = sorted(p.stem for p in CONFIGS.glob("*.py") if p.stem != "__init__")
+  assert list(config_files.shipped()) == files
+  for name in files:
+    assert config_lib.load_config(name) == config_lib.load_config(str(CONFIGS / f"{name}.py"))
+  assert config_lib.load_config("tiny.py", ["train.max_steps=3"]).train.max_steps == 3
+
+
+def test_a_file_of_that_name_wins_over_the_shipped_config(tmp_path, monkeypatch):
+  monkeypatch.chdir(tmp_path)
+  (tmp_path / "tiny.py").write_text("from delightmono_jax import config\n\n\n"
+                                    "def get_config():\n  return config.Config(name='mine')\n")
+  assert config_lib.load_config("tiny.py").name == "mine"
+  assert config_lib.load_config("tiny").name == "tiny"
+
+
+def test_configs_lists_each_shipped_config_on_one_line(capsys):
+  assert cli.main(["configs"]) == 0
+  lines = capsys.readouterr().out.splitlines()
+  assert [line.split()[0] for line in lines] == list(config_files.shipped())
+  quickstart = next(line for line in lines if line.startswith("quickstart "))
+  assert "the full DeLightMono model on the built-in synthetic endoscope" in quickstart
+  assert "ending with the test evaluation." in quickstart   # the docstring's whole first paragraph
+
+
+def test_an_unknown_config_name_is_one_line_naming_the_shipped_ones(capsys, tmp_path, monkeypatch):
+  monkeypatch.chdir(tmp_path)
+  assert cli.main(["train", "--config", "quickstrat"]) == 2
+  err = capsys.readouterr().err.strip()
+  assert err.startswith("delightmono train: error: config file 'quickstrat' does not exist") and "\n" not in err
+  assert "shipped: ablation_no_degradation, " in err and "quickstart, tiny;" in err

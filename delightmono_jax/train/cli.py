@@ -1,4 +1,4 @@
-"""`delightmono train --config configs/X.py [--data DIR] [--workdir DIR] [--resume] [key=value ...]`."""
+"""`delightmono train --config NAME|FILE [--data DIR] [--workdir DIR] [--resume] [key=value ...]`."""
 import argparse
 import pathlib
 
@@ -6,7 +6,8 @@ from delightmono_jax import config as config_lib
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-  parser.add_argument("--config", required=True, help="a config file in configs/ (defines get_config())")
+  parser.add_argument("--config", required=True, help="a shipped config by name (`delightmono configs` lists them) "
+                                                       "or a config file (defines get_config())")
   parser.add_argument("--data", help="dataset root (default: data.path, else the built-in synthetic data, "
                                      "rendered once into ~/.cache/delightmono)")
   parser.add_argument("--workdir", help="where checkpoints, metrics and events go (default: runs/<config name>)")
