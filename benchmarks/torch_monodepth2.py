@@ -1,11 +1,11 @@
 """PyTorch reference of one Monodepth2 training step, benchmarked side by side with the JAX step.
 
-This is the step of the ``monodepth2_r18`` baseline config of ``delightmono_jax`` (DESIGN.md sections 3-5),
+This is the step of the ``monodepth2_r18`` baseline config of ``delightmono_jax`` (docs/losses.md, docs/networks.md),
 written in plain PyTorch the way Monodepth2 (Godard et al., ICCV 2019) writes it, so that the JAX step's
 throughput is compared against the framework it replaces. It is self-contained (torch only, no torchvision, no
 weights: the networks are randomly initialised) and is a benchmark-only dependency; the package never imports it.
 
-The same step as the JAX baseline (DESIGN.md sections 2-5):
+The same step as the JAX baseline (docs/conventions.md, docs/losses.md, docs/networks.md):
 - Networks: ResNet-18 encoders in torchvision's layout (7x7/2 conv, 3x3/2 max pool, BasicBlocks, BatchNorm eps
   1e-5 and momentum 0.1, i.e. flax's 0.9), input normalised as ``(x - 0.45) / 0.225``; the pose encoder takes
   the two frames of a pair as 6 channels, the earlier frame first. Monodepth2's depth decoder (channels 16, 32,

@@ -34,7 +34,7 @@ def decode(images) -> list[tuple[int, int]]:
 
 
 def make_synthetic(root, sequences=2, frames=6, height=32, width=40):
-  """common.md's synthetic layout with splits train (seq 0), val (seq 1), test (seq 1)."""
+  """The synthetic layout (docs/data_and_evaluation.md) with splits train (seq 0), val (seq 1), test (seq 1)."""
   rng = np.random.default_rng(0)
   for s in range(sequences):
     seq = f"seq_{s:03d}"

@@ -66,7 +66,7 @@ def test_predict_folder_writes_every_file_at_the_inputs_resolution(tmp_path, mod
     assert depth.dtype == np.float32 and depth.shape == (48, 60)
     np.testing.assert_allclose(depth, _upsampled_depth(expected["disp"][i], 48, 60), rtol=1e-4)
     png = cv2.imread(str(out / "depth_png" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
-    np.testing.assert_array_equal(png, export.depth_png(depth))
+    np.testing.assert_array_equal(png, image_io.depth_to_png(depth))
     points, colours = export.read_ply(out / "ply" / f"{name}.ply")
     assert points.shape == (48 * 60, 3)
     np.testing.assert_allclose(points[:, 2], depth.ravel(), rtol=1e-5)
@@ -218,7 +218,7 @@ def test_variables_of_another_config_are_refused(model):
 
 
 def synthetic_dataset(root, frames=3):
-  """A tiny dataset in the synthetic layout (common.md), written by hand."""
+  """A tiny dataset in the synthetic layout (docs/data_and_evaluation.md), written by hand."""
   rng = np.random.default_rng(2)
   seq = root / "seq_000"
   for sub in ("rgb", "depth", "maps"):

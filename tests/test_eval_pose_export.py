@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from delightmono_jax.data import image_io
 from delightmono_jax.eval import export, pose_eval
 from delightmono_jax.ops import geometry
 
@@ -124,10 +125,11 @@ def test_ply_round_trip(tmp_path, binary):
   assert b"element vertex 6" in path.read_bytes()[:200]
 
 
-def test_depth_png_scale_and_invalid(tmp_path):
-  depth = np.array([[0.0, 1.0, 37.25], [np.nan, 255.99, 400.0]])
-  png = export.depth_png(depth)
-  np.testing.assert_array_equal(png, [[0, 256, 9536], [0, 65533, 65535]])
+def test_depth_png_scale_invalid_and_out_of_range(tmp_path):
+  """Invalid and out-of-range depths are 0 (a clipped 255.996 would read back as a real depth)."""
+  depth = np.array([[0.0, 1.0, 37.25], [np.nan, 255.99, 400.0], [-1.0, np.inf, 255.996]])
+  png = image_io.depth_to_png(depth)
+  np.testing.assert_array_equal(png, [[0, 256, 9536], [0, 65533, 0], [0, 0, 65535]])
   path = tmp_path / "d.png"
   export.write_image(path, png)
   back = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

@@ -111,3 +111,35 @@ def test_with_all_delightmono_terms_off_depth_and_pose_get_monodepth2_gradients(
     _assert_trees_close(routed[group], reference[group])
   for group in ("reflectance", "illumination"):
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(routed[group]))
+
+
+# Distinct weights, so that a weight applied to the wrong term changes the step's gradient.
+DISTINCT_WEIGHTS = {"w_pe_image": 1.1, "w_smoothness": 2e-3, "w_pe_reflectance": 0.7, "w_degradation": 1.3,
+                    "w_reconstruction": 0.6, "w_ratio": 1.9}
+
+
+def test_each_term_reaches_exactly_the_groups_the_paper_gives_it():
+  """A term that stops reaching one of its groups (a stray stop-gradient) or reaches another (a missing one) fails
+  here even where the group's other terms keep its total gradient nonzero; and the step's gradient is the weighted
+  sum of the terms' own, each with its own weight."""
+  cfg, networks, variables = tiny_setup(**DISTINCT_WEIGHTS)
+  params, stats = split_variables(variables)
+  batch, rng = random_batch(), jax.random.PRNGKey(5)
+
+  def term_grad(name):
+    return jax.grad(lambda p: step_lib.loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0][name])(params)
+
+  per_term = {name: term_grad(name) for name in ("pe_image", "pe_reflectance", "degradation", "smoothness",
+                                                 "reconstruction", "ratio")}
+  for name, grads in per_term.items():
+    reached = {g for g in grads if any(float(jnp.abs(x).max()) > 0 for x in jax.tree.leaves(grads[g]))}
+    assert reached == {g for g, terms in PAPER_GROUP_TERMS.items() if name in terms}, name
+  routed = _routed_grads(cfg, networks, params, stats, batch, rng)
+  weighted = jax.tree.map(lambda *g: sum(DISTINCT_WEIGHTS[f"w_{n}"] * x for n, x in zip(per_term, g)),
+                          *per_term.values())
+  # Summed term by term, float32 cancellation leaves noise of ~1e-4 of a group's largest gradient (in leaves whose
+  # exact gradient is ~0, as biases before a BatchNorm); a wrong weight is off by >= 10 % of its term's share.
+  for group in routed:
+    scale = max(float(np.abs(y).max()) for y in jax.tree.leaves(weighted[group]))
+    for x, y in zip(jax.tree.leaves(routed[group]), jax.tree.leaves(weighted[group]), strict=True):
+      np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-3 * scale)

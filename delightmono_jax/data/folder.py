@@ -15,11 +15,11 @@ the video frame index). Beside the frames (in the folder, or beside the video) t
 """
 import os
 
-import cv2
 import numpy as np
 
 from delightmono_jax.data import fov_mask, image_io, intrinsics
 from delightmono_jax.data import splits
+from delightmono_jax.data import video as video_lib
 from delightmono_jax.data.sequence import FrameSequenceDataset
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -42,29 +42,6 @@ def read_frames(files: list[str], first: str):
                        f"{image.shape[0]} but {os.path.basename(first)} is {expected[1]}x{expected[0]}; every frame "
                        "of a folder must have the same size")
     yield image
-
-
-def video_frame_count(path: str) -> int:
-  capture = cv2.VideoCapture(path)
-  try:
-    if not capture.isOpened():
-      raise ValueError(f"video {path!r} cannot be opened by OpenCV")
-    return int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-  finally:
-    capture.release()
-
-
-def read_video_frame(path: str, index: int) -> np.ndarray:
-  """Frame ``index`` (0-based) of a video as uint8 RGB."""
-  capture = cv2.VideoCapture(path)
-  try:
-    capture.set(cv2.CAP_PROP_POS_FRAMES, index)
-    ok, frame = capture.read()
-  finally:
-    capture.release()
-  if not ok:
-    raise ValueError(f"video {path!r}: frame {index} cannot be read")
-  return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
 
 
 def frames_fov_mask(path: str, files: list[str]) -> tuple[np.ndarray, str]:
@@ -94,7 +71,7 @@ class FolderDataset(FrameSequenceDataset):
     self.intrinsics_file = intrinsics_file or os.path.join(self.base, "intrinsics.json")
     self.k_norm, self.measured_hw = image_io.read_intrinsics_json(self.intrinsics_file)
     self.files = [] if self.is_video else list_frames(path)
-    count = video_frame_count(path) if self.is_video else len(self.files)
+    count = video_lib.probe(path).count if self.is_video else len(self.files)
     if count == 0:
       raise ValueError(f"{path!r} holds no frames (images: {', '.join(IMAGE_EXTENSIONS)}, or a video file)")
     self._count = count
@@ -118,7 +95,7 @@ class FolderDataset(FrameSequenceDataset):
 
   def read_frame(self, sequence, frame, side, where):
     if self.is_video:
-      return read_video_frame(self.path, frame)
+      return video_lib.read_frame(self.path, frame)
     return image_io.read_rgb(self.files[frame], where)
 
   def reference_size(self, sequence):

@@ -13,6 +13,8 @@ from typing import Iterable
 import cv2
 import numpy as np
 
+from delightmono_jax.data import video as video_lib
+
 MASK_FILE = "mask.png"
 DARK_LEVEL = 20        # of 255, the brightest channel: the border of compressed video sits at 0-5
 BRIGHT_SHARE = 0.1     # a pixel brighter than DARK_LEVEL in more than this share of the frames images the scene
@@ -70,22 +72,9 @@ def evenly_spaced(count: int, samples: int = MAX_SAMPLES) -> list[int]:
 
 def video_frames(path: str, samples: int = MAX_SAMPLES):
   """Up to ``samples`` frames of a video evenly spaced over its first ``MAX_SCANNED``, uint8 RGB, read in one pass
-  (skipped frames are only grabbed, not converted)."""
-  capture = cv2.VideoCapture(path)
-  try:
-    if not capture.isOpened():
-      raise ValueError(f"video {path!r} cannot be opened by OpenCV")
-    count = min(max(int(capture.get(cv2.CAP_PROP_FRAME_COUNT)), 1), MAX_SCANNED)
-    wanted = set(evenly_spaced(count, samples))
-    for index in range(max(wanted) + 1):
-      if not capture.grab():
-        return
-      if index in wanted:
-        ok, frame = capture.retrieve()
-        if ok:
-          yield cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-  finally:
-    capture.release()
+  (skipped frames are only grabbed, not decoded)."""
+  count = min(max(video_lib.probe(path).count, 1), MAX_SCANNED)
+  return (frame for _, frame in video_lib.frames(path, evenly_spaced(count, samples), rgb=True))
 
 
 def read(path: str, frame_hw=None) -> np.ndarray:

@@ -43,6 +43,15 @@ def read_depth_png(path: str, scale: float = 1.0) -> np.ndarray:
   return depth.astype(np.float32) / scale
 
 
+def depth_to_png(depth) -> np.ndarray:
+  """depth ``[H, W(, 1)]`` -> uint16 ``[H, W]`` ``round(DEPTH_PNG_SCALE * depth)``; 0 where the depth is invalid
+  (non-finite or <= 0) or beyond the format's range (65535 / 256 = 255.996 units), so that no decoded value is a
+  clipped one. The one encoder of the project's 16-bit depth PNGs (synthetic ground truth and predictions)."""
+  depth = np.asarray(depth, np.float64).reshape(np.shape(depth)[:2])
+  scaled = np.round(np.where(np.isfinite(depth), depth, 0.0) * DEPTH_PNG_SCALE)
+  return np.where((scaled > 0) & (scaled <= 65535), scaled, 0).astype(np.uint16)
+
+
 def read_depth_file(stem: str) -> np.ndarray:
   """A per-frame depth map ``STEM.npy`` (float, any unit) or ``STEM.png`` (uint16 at ``DEPTH_PNG_SCALE`` per unit)
   -> float32 ``[H, W]`` with every invalid value (0, negative, NaN, inf) as 0; sparse maps are fine."""

@@ -1,6 +1,6 @@
 """Camera intrinsics: normalised <-> pixels, resize, crop and horizontal flip.
 
-Conventions (DESIGN.md section 2): pixel centres at integer coordinates 0..W-1; a dataset stores K normalised
+Conventions (docs/conventions.md): pixel centres at integer coordinates 0..W-1; a dataset stores K normalised
 at the resolution it was measured at (row 0 divided by W, row 1 by H), so ``K_px = K_norm * (W, H)`` there.
 
 From that native pixel K, every image operation transforms K exactly:

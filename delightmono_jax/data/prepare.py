@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from delightmono_jax.data import image_io
+from delightmono_jax.data import video as video_lib
 from delightmono_jax.data import intrinsics
 from delightmono_jax.data import splits
 
@@ -112,22 +113,12 @@ def _scene_points_dir(data: str, scratch: str):
 
 def extract_left_frames(video: str, target_dir: str) -> int:
   """Writes the upper (left) half of every frame of a stacked stereo video as ``{i+1:010d}.png``."""
-  capture = cv2.VideoCapture(video)
-  if not capture.isOpened():
-    raise ValueError(f"video {video!r} cannot be opened by OpenCV")
   os.makedirs(target_dir, exist_ok=True)
   count = 0
-  try:
-    while True:
-      ok, frame = capture.read()
-      if not ok:
-        break
-      left = frame[: frame.shape[0] // 2]
-      cv2.imwrite(os.path.join(target_dir, splits.scared_image_name(splits.scared_frame_from_video_index(count))),
-                  left)
-      count += 1
-  finally:
-    capture.release()
+  for count, (_, frame) in enumerate(video_lib.frames(video), 1):
+    left = frame[: frame.shape[0] // 2]
+    cv2.imwrite(os.path.join(target_dir, splits.scared_image_name(splits.scared_frame_from_video_index(count - 1))),
+                left)
   if count == 0:
     raise ValueError(f"video {video!r} holds no readable frame")
   return count

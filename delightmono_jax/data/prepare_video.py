@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from delightmono_jax.data import fov_mask, image_io, intrinsics
+from delightmono_jax.data import video as video_lib
 from delightmono_jax.data.folder import IMAGE_EXTENSIONS
 from delightmono_jax.data.prepare import Report, bad_item
 
@@ -97,14 +98,7 @@ def prepare_video(video: str, out: str, intrinsics_file: str | None = None, fov_
   _check_out(out, overwrite)
   if intrinsics_file is not None:
     image_io.read_intrinsics_json(intrinsics_file)      # a bad file fails before the video is read
-  if not os.path.isfile(video):
-    raise FileNotFoundError(f"video {video!r} does not exist")
-  capture = cv2.VideoCapture(video)
-  if not capture.isOpened():
-    raise ValueError(f"video {video!r} cannot be opened by OpenCV")
-  frame_hw = (int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)), int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)))
-  total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-  capture.release()
+  frame_hw = video_lib.probe(video).frame_hw
   mask, mask_origin = _field_of_view(video, mask_file, frame_hw)
   k_native, assumption = _native_camera(intrinsics_file, fov_deg, focal_px, mask, frame_hw, video)
   x0, y0, x1, y1 = fov_mask.bounding_box(mask) if crop else (0, 0, frame_hw[1], frame_hw[0])
@@ -117,7 +111,7 @@ def prepare_video(video: str, out: str, intrinsics_file: str | None = None, fov_
   _clear_out(out)
   report = Report(sequences=1)
   os.makedirs(out, exist_ok=True)
-  _write_frames(video, out, every, (x0, y0, x1, y1), total, report, skip_bad)
+  _write_frames(video, out, every, (x0, y0, x1, y1), report, skip_bad)
   fov_mask.write(os.path.join(out, fov_mask.MASK_FILE), mask[y0:y1, x0:x1])
   report.notes.append(f"field of view ({mask_origin}): {fov_mask.describe(mask)}")
   if crop:
@@ -132,26 +126,15 @@ def prepare_video(video: str, out: str, intrinsics_file: str | None = None, fov_
   return report
 
 
-def _write_frames(video, out, every, box, total, report, skip_bad):
+def _write_frames(video, out, every, box, report, skip_bad):
   x0, y0, x1, y1 = box
-  capture = cv2.VideoCapture(video)
-  index = 0
-  try:
-    while True:
-      ok, frame = capture.read()
-      if not ok:
-        if 0 < total and index < total:
-          bad_item(report, skip_bad, f"video {video!r}: frame {index} of {total} cannot be read")
-          index += 1
-          if index < total:
-            capture.set(cv2.CAP_PROP_POS_FRAMES, index)
-            continue
-        break
-      if index % every == 0:
-        cv2.imwrite(os.path.join(out, f"{report.frames:06d}.png"), frame[y0:y1, x0:x1])
-        report.frames += 1
-      index += 1
-  finally:
-    capture.release()
+
+  def unreadable(index, total):
+    bad_item(report, skip_bad, f"video {video!r}: frame {index} of {total} cannot be read")
+
+  for index, frame in video_lib.frames(video, on_unreadable=unreadable):
+    if index % every == 0:
+      cv2.imwrite(os.path.join(out, f"{report.frames:06d}.png"), frame[y0:y1, x0:x1])
+      report.frames += 1
   if report.frames == 0:
     raise ValueError(f"video {video!r} holds no readable frame")

@@ -14,7 +14,6 @@ from delightmono_jax.data import splits
 from delightmono_jax.data.sequence import SplitDataset
 
 SCARED_K = intrinsics.matrix(0.82, 1.02, 0.5, 0.5)
-NATIVE_HW = (1024, 1280)
 _SIDES = {"l": 2, "2": 2, "r": 3, "3": 3}
 
 

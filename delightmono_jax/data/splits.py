@@ -91,7 +91,7 @@ def scared_sequence_name(dataset: int, keyframe: int) -> str:
   return f"dataset{dataset}/keyframe{keyframe + shift}"
 
 
-# Synthetic (common.md layout) and folders.
+# Synthetic (layout: docs/data_and_evaluation.md) and folders.
 def synthetic_frame_name(i: int) -> str:
   return f"{i:06d}"
 

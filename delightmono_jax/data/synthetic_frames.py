@@ -1,4 +1,4 @@
-"""The built-in synthetic endoscope on disk (layout in the synthetic renderer's docs and common.md).
+"""The built-in synthetic endoscope on disk (layout in ``data/synthetic/__init__.py`` and docs/data_and_evaluation.md).
 
 ``DIR/seq_000/rgb/{i:06d}.png``, ``intrinsics.json``, ``depth/{i:06d}.npy`` (mm, 0 invalid),
 ``maps/{i:06d}.npz`` (albedo, illumination, ...), ``poses.npy`` (camera-to-world [N, 4, 4]);

@@ -2,7 +2,8 @@
 
 Formats (documented here because users read these files with other tools):
 - depth PNG: uint16, ``round(DEPTH_PNG_SCALE * depth)`` (256 per unit, as the synthetic data's ``depth_png``; in
-  mm when the depth is in mm), 0 = invalid, depths above 65535 / 256 = 255.996 units saturate.
+  mm when the depth is in mm), 0 = invalid and beyond 65535 / 256 = 255.996 units (``image_io.depth_to_png``;
+  the ``.npy`` keeps every depth).
 - colour depth PNG: the disparity (1/depth) normalised per frame from its minimum to its 95th percentile
   (Monodepth2's ``test_simple.py``), clipped, through OpenCV's ``COLORMAP_MAGMA``: near is bright yellow, far is
   black; invalid pixels (outside the field of view) are black too.
@@ -24,7 +25,6 @@ import secrets
 import cv2
 import numpy as np
 
-from delightmono_jax.data.image_io import DEPTH_PNG_SCALE
 from delightmono_jax.ops import geometry
 from delightmono_jax.ops.metrics import METRIC_NAMES
 
@@ -87,13 +87,6 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray | None]:
   points = np.stack([vertices[a] for a in "xyz"], 1)
   colors = np.stack([vertices[c] for c in ("red", "green", "blue")], 1) if "red" in names else None
   return points, colors
-
-
-def depth_png(depth) -> np.ndarray:
-  """depth [H, W(, 1)] -> uint16 [H, W], ``round(256 * depth)``, non-finite or <= 0 -> 0."""
-  depth = np.asarray(depth, np.float64).reshape(np.shape(depth)[:2])
-  scaled = np.where(np.isfinite(depth) & (depth > 0), np.round(depth * DEPTH_PNG_SCALE), 0)
-  return np.clip(scaled, 0, 65535).astype(np.uint16)
 
 
 def colorize_depth(depth) -> np.ndarray:

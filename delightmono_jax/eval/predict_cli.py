@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from delightmono_jax.data import fov_mask, image_io, intrinsics
+from delightmono_jax.data import video as video_lib
 from delightmono_jax.data.folder import frames_fov_mask, list_frames, read_frames
 from delightmono_jax.durations import eta_text
 from delightmono_jax.eval import depth_eval, export, inference, protocols
@@ -117,36 +118,20 @@ class FrameSource:
     self.is_video = os.path.isfile(path)
     self.files = []
     if self.is_video:
-      capture = cv2.VideoCapture(path)
-      if not capture.isOpened():
-        raise ValueError(f"--input video {path!r} cannot be opened by OpenCV (unsupported or corrupt file)")
-      self.count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-      self.fps = capture.get(cv2.CAP_PROP_FPS) or 10.0
-      ok, first = capture.read()
-      capture.release()
-      if not ok:
-        raise ValueError(f"--input video {path!r}: no frame can be decoded")
+      info = video_lib.probe(path, "--input video")
+      self.count, self.fps, self.frame_hw = info.count, info.fps, info.frame_hw
     else:
       self.files = list_frames(path)
       if not self.files:
         raise ValueError(f"--input folder {path!r} holds no image (png, jpg, bmp, tif)")
-      self.count, self.fps = len(self.files), 10.0
-      first = image_io.read_rgb(self.files[0])
-    self.frame_hw = first.shape[:2]
+      self.count, self.fps = len(self.files), video_lib.DEFAULT_FPS
+      self.frame_hw = image_io.read_rgb(self.files[0]).shape[:2]
 
   def __iter__(self):
     if self.is_video:
-      capture = cv2.VideoCapture(self.path)
-      try:
-        index = 0
-        while True:
-          ok, frame = capture.read()
-          if not ok:
-            return
-          yield f"{index:06d}", cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-          index += 1
-      finally:
-        capture.release()
+      for index, frame in video_lib.frames(self.path, rgb=True, what="--input video"):
+        yield f"{index:06d}", frame
+      return
     for file, image in zip(self.files, read_frames(self.files, self.files[0])):
       yield pathlib.Path(file).stem, image
 
@@ -276,7 +261,7 @@ class Writer:
         depth = np.where(self.mask, np.float32(ratio) / self._at_output(outputs["disp"][i])[..., 0], np.nan)
         depth = depth.astype(np.float32)
         np.save(self.out / "depth" / f"{name}.npy", depth)
-        export.write_image(self.out / "depth_png" / f"{name}.png", export.depth_png(depth))
+        export.write_image(self.out / "depth_png" / f"{name}.png", image_io.depth_to_png(depth))
         panels.append(export.colorize_depth(depth))
         export.write_image(self.out / "depth_color" / f"{name}.png", panels[-1])
         if "ply" in self.plan.outputs:

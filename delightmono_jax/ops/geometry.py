@@ -1,6 +1,6 @@
 """Camera geometry: Rodrigues rotations, rigid transforms, back-projection, projection and the inverse warp.
 
-Conventions (DESIGN.md section 2): pixel (u, v) = (column, row) with centres at integers; ``K [B, 3, 3]`` in pixels;
+Conventions (docs/conventions.md): pixel (u, v) = (column, row) with centres at integers; ``K [B, 3, 3]`` in pixels;
 ``T [B, 4, 4]`` maps points of the target camera into the source camera.
 """
 import jax

@@ -1,6 +1,6 @@
 """The IRD model: the Lambertian light field, depth attenuation, reconstruction, degradation, percentile ratio.
 
-``I = R * L * exp(-beta * D / mean(D))`` (DESIGN.md section 3). Light-field coordinates: a pixel (u, v) sits at
+``I = R * L * exp(-beta * D / mean(D))`` (docs/losses.md; the open choices in docs/open_choices.md). Light-field coordinates: a pixel (u, v) sits at
 ``(u, v) / W`` and the centre ``c = (cx, cy)`` is given as fractions of the frame, ``(cx (W-1), cy (H-1)) / W``, so
 ``c = (0, 0)`` is the top-left pixel centre, ``(1, 1)`` the bottom-right one, and distances are isotropic and
 independent of the resolution.

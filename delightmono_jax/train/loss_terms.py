@@ -1,8 +1,8 @@
-"""The loss terms of DeLightMono on top of Monodepth2 (DESIGN.md section 3), and their gradient routing.
+"""The loss terms of DeLightMono on top of Monodepth2 (docs/losses.md), and their gradient routing.
 
 Each term is a scalar. ``routed=True`` places ``stop_gradient`` at every crossing where a term reads another group's
 output without being that group's loss (``R`` in ``L_pe^R``, ``D`` in ``L_rec``), so that one ``jax.grad`` of the
-sum gives every parameter group exactly the gradient of its own terms (DESIGN.md section 4):
+sum gives every parameter group exactly the gradient of its own terms (docs/losses.md, "One train step"):
 
   depth: L_pe^I + L_pe^R + L_dg + smoothness      pose: L_pe^I + L_pe^R
   reflectance: L_rec                              illumination: L_rec + L_ratio
@@ -42,11 +42,6 @@ def idle_groups(loss_cfg) -> tuple[str, ...]:
 
 def weighted_sum(terms: dict, loss_cfg, names) -> jax.Array:
   return sum((getattr(loss_cfg, f"w_{n}") * terms[n] for n in names if n in terms), jnp.zeros(()))
-
-
-def group_losses(terms: dict, loss_cfg) -> dict:
-  """Each parameter group's own loss: the weighted sum of its terms (smoothness is weighted per scale)."""
-  return {g: weighted_sum(terms, loss_cfg, names) for g, names in GROUP_TERMS.items()}
 
 
 def _upsample(disp, height, width):

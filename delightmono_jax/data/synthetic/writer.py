@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 import delightmono_jax
+from delightmono_jax.data import image_io
 from delightmono_jax.data.synthetic import camera, geometry, lighting, presets, render, sequence
 
 RENDERER_VERSION = "2"
@@ -60,12 +61,6 @@ def _json_bytes(value) -> bytes:
   return (json.dumps(value, indent=1, sort_keys=True) + "\n").encode()
 
 
-def depth_png(depth) -> np.ndarray:
-  """uint16 round(256 * mm); 0 where invalid or beyond 255.99 mm (the format's range)."""
-  scaled = np.round(np.asarray(depth, np.float64) * 256.0)
-  return np.where((scaled > 0) & (scaled <= 65535), scaled, 0).astype(np.uint16)
-
-
 def frame_files(name: str, frame: int, out: dict) -> dict:
   """Relative path -> bytes of one rendered frame (``out`` from render.render_frame)."""
   stem = f"{frame:06d}"
@@ -75,7 +70,7 @@ def frame_files(name: str, frame: int, out: dict) -> dict:
                      illumination=out["illumination"].astype(np.float16))
   return {f"{name}/rgb/{stem}.png": _png_bytes(out["rgb"][..., ::-1]),
           f"{name}/depth/{stem}.npy": _npy_bytes(out["depth"].astype(np.float32)),
-          f"{name}/depth_png/{stem}.png": _png_bytes(depth_png(out["depth"])),
+          f"{name}/depth_png/{stem}.png": _png_bytes(image_io.depth_to_png(out["depth"])),
           f"{name}/maps/{stem}.npz": maps}
 
 
