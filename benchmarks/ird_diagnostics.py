@@ -55,17 +55,22 @@ def main(argv=None) -> None:
   parser.add_argument("--out", help="PNG of the decomposition panel")
   args = parser.parse_args(argv)
   cfg, variables = restore_for_inference(args.checkpoint)
-  cfg = config_lib.resolve(cfg)
+  diagnose(config_lib.resolve(cfg), variables, args.data, args.split, args.frames, args.out, args.checkpoint)
+
+
+def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None, name: str) -> None:
+  """Prints the term table, the light field and the correlations of ``variables`` (of ``cfg``'s networks) on
+  ``frames`` snippets of a synthetic ``split``; writes the panel to ``out`` if given."""
   networks = models.build_networks(cfg.model)
-  dataset = build_dataset("synthetic", args.data, args.split, cfg.data.height, cfg.data.width,
+  dataset = build_dataset("synthetic", data, split, cfg.data.height, cfg.data.width,
                           frame_offsets=tuple(cfg.data.frame_offsets), augment=False, ground_truth=True)
-  items = [dataset[int(i)] for i in np.linspace(0, len(dataset) - 1, args.frames).astype(int)]
+  items = [dataset[int(i)] for i in np.linspace(0, len(dataset) - 1, frames).astype(int)]
   batch = {k: jnp.asarray(np.stack([it[k] for it in items])) for k in train_keys(cfg)}
   params = {g: v["params"] for g, v in variables.items()}
   stats = {g: v["batch_stats"] for g, v in variables.items() if "batch_stats" in v}
   rng = jax.random.PRNGKey(0)
   terms = loss_and_aux(params, stats, batch, rng, networks, cfg)[1][0]
-  print(f"{args.checkpoint}: {args.frames} snippets of split {args.split!r}; term values and the norms of their "
+  print(f"{name}: {frames} snippets of split {split!r}; term values and the norms of their "
         "routed gradients per group (weighted as in the loss)")
   print(f"| term | value | weight | {' | '.join(models.GROUPS)} |")
   print("| --- | --- | --- |" + " --- |" * len(models.GROUPS))
@@ -107,9 +112,9 @@ def main(argv=None) -> None:
   print("Pearson correlation with the ground truth (valid pixels, mean over frames): "
         + ", ".join(f"{k} {np.nanmean(v):.3f}" for k, v in scores.items() if v)
         + " (L and L*A against the illumination map, R against the albedo, grey)")
-  if args.out:
-    cv2.imwrite(args.out, np.concatenate(rows, axis=0))
-    print(f"wrote {args.out}")
+  if out:
+    cv2.imwrite(out, np.concatenate(rows, axis=0))
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

@@ -12,10 +12,13 @@ from delightmono_jax.data.synthetic import render_dataset
 def test_train_tiny_resume_then_evaluate_from_the_command_line(tmp_path, capsys):
   data = str(render_dataset(tmp_path / "data", "tiny", seed=3, sequences=3, frames=8, height=64, width=64))
   workdir = str(tmp_path / "run")
-  assert cli.main(["train", "--config", "tiny", "--data", data, "--workdir", workdir, "train.epochs=10",
-                   "train.max_steps=2", "train.evaluate_test=false"]) == 0
+  # Monodepth2's terms only: the commands' plumbing is under test, and the full step compiles for minutes here.
+  baseline = ("loss.use_pe_reflectance=false", "loss.use_degradation=false", "loss.use_reconstruction=false",
+              "loss.use_ratio=false", "train.epochs=10", "train.evaluate_test=false")
+  assert cli.main(["train", "--config", "tiny", "--data", data, "--workdir", workdir, *baseline,
+                   "train.max_steps=2"]) == 0
   assert cli.main(["train", "--config", "tiny", "--data", data, "--workdir", workdir, "--resume",
-                   "train.epochs=10", "train.evaluate_test=false"]) == 0
+                   *baseline]) == 0
   printed = capsys.readouterr()
   assert "resuming with changed settings" in printed.out + printed.err       # max_steps 2 -> 4, stated
   steps = [json.loads(line)["step"] for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
