@@ -228,7 +228,7 @@ def main(argv=None) -> int:
           run_row(args.study, study, row, seed, data)
   if args.table:
     from benchmarks import accuracy_report
-    accuracy_report.write_all(RESULTS)
+    accuracy_report.write_all(RESULTS, RUNS)
   return 0
 
 
