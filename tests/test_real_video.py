@@ -1,7 +1,7 @@
 """The provided real laparoscopy clip end to end: prepare (field of view found, cropped, intrinsics assumed), a few
 training steps at the tiny config's size, evaluate against a sparse ground truth made here, and predict on its
-frames at full resolution. The clip lives outside the repository (``../shared/data/real/``, see its README); the
-test skips, saying why, when it is absent."""
+frames at full resolution. The clip lives outside the repository and is never copied into it (its path is
+``CLIP`` below); the test skips, saying why, when it is absent."""
 import json
 import pathlib
 
