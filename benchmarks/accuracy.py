@@ -18,7 +18,6 @@ import json
 import os
 import pathlib
 import platform
-import subprocess
 import sys
 import time
 
@@ -29,7 +28,7 @@ import numpy as np
 from delightmono_jax import config as config_lib
 from delightmono_jax.data.synthetic import render_dataset
 from delightmono_jax.eval import evaluate_cli, export
-from delightmono_jax.train import data_setup, loop
+from delightmono_jax.train import data_setup, loop, run_info
 from delightmono_jax.train.final_eval import evaluate_test_split
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -118,13 +117,6 @@ def machine() -> dict:
           "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
 
-def git_commit() -> str:
-  def git(*args):
-    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-  commit = git("rev-parse", "HEAD") or "unknown"
-  return commit + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-
-
 def learning_curve(workdir: pathlib.Path) -> tuple[list, list]:
   """(validations, training losses) from the run's metrics.jsonl, the last record of each step winning (a resumed
   run logs again the steps after its checkpoint)."""
@@ -169,7 +161,7 @@ def run_row(name: str, study: Study, row: Row, seed: int, data: str, results=RES
   validations, losses = learning_curve(workdir)
   record = {"study": name, "row": row.name, "config_file": f"configs/{row.config}", "seed": seed,
             "overrides": [*BUDGET, *study.overrides, *row.overrides, f"train.seed={seed}"],
-            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data}, "commit": git_commit(),
+            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data}, "commit": run_info.code_commit(),
             "machine": machine(), "steps": int(jax.device_get(result.state.step)),
             "wall_seconds": {"training": wall, "test_evaluation": eval_seconds},
             "skipped_steps": result.skipped_steps, "learning_curve": validations, "training_losses": losses,
@@ -200,7 +192,7 @@ def flat_wall(name: str, study: Study, data: str, results=RESULTS) -> dict:
   args = parser.parse_args(["--checkpoint", "flat wall", "--data", data, "--split", "test", "--dataset",
                             "synthetic", "--no-pose", "--batch-size", "8"])
   report = evaluate_cli.evaluate(args, cfg, _FlatWall())
-  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data}, "commit": git_commit(),
+  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data}, "commit": run_info.code_commit(),
             "test": report}
   export.write_json(out, record)
   return record

@@ -1,10 +1,16 @@
-"""`evaluate` and `predict` on a real checkpoint: trained once by `train.loop.train` with the real networks (64x64,
-batch 2, 2 steps, a checkpoint per step), restored by `restore_for_inference`, run through `cli.main`."""
+"""`evaluate`, `predict`, the Python API and `export` on a real checkpoint: trained once by `train.loop.train` with
+the real networks (64x64, batch 2, 2 steps, a checkpoint per step), restored by `restore_for_inference`, run through
+`cli.main`."""
 import dataclasses
 import json
+import pathlib
 import shutil
+import subprocess
+import sys
 import warnings
 
+import cv2
+import delightmono_jax
 import jax
 import numpy as np
 import pytest
@@ -17,10 +23,14 @@ from delightmono_jax.ops import geometry
 from delightmono_jax.ops.metrics import disp_to_depth
 from delightmono_jax.train import loop
 from delightmono_jax.train.checkpoint import CheckpointMismatchError, Checkpoints, restore_for_inference
+from delightmono_jax.weights.cli import import_weights
 from tests import data_trees
 from tests.test_eval_trajectories import curved_trajectory
+from tests.test_weights import (_assert_close, _to_torch_images, _torch_depth_decoder, _torch_pose_decoder,
+                                _torch_resnet, needs_torch, torch)
 
 pytestmark = pytest.mark.slow
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 SIZE = 64
 FRAMES = 8
 
@@ -174,3 +184,106 @@ def test_a_workdir_of_another_model_config_is_refused_clearly(trained, tmp_path)
     cli.main(["--debug", "evaluate", "--checkpoint", str(tmp_path / "mismatched"), "--data", str(root), "--out",
               str(tmp_path / "r2")])
   assert not list(tmp_path.glob("r[12]*"))
+
+
+# ---------------------------------------------------------------------------------- the Python API and export
+
+def test_load_model_predicts_the_models_maps_at_the_frames_size(trained, direct):
+  _, workdir, _ = trained
+  model = delightmono_jax.load_model(workdir)
+  assert model.resolution == (SIZE, SIZE) and model.config.name == "eval_integration"
+  frames = np.random.default_rng(1).integers(0, 256, (3, SIZE, SIZE, 3), dtype=np.uint8)
+  expected = direct[0](frames)[..., 0]
+  maps = model.predict(frames, batch_size=2)   # 2 + a padded batch of 1
+  np.testing.assert_allclose(maps["depth"], expected, rtol=1e-4)
+  np.testing.assert_allclose(maps["disp"], 1.0 / expected, rtol=1e-4)
+  np.testing.assert_allclose(model.predict(frames[1])["depth"], expected[1], rtol=1e-4)   # one frame, no batch axis
+  np.testing.assert_allclose(model.predict(frames / 255.0)["depth"], expected, rtol=1e-4)   # float in [0, 1]
+  # another size: area-shrunk in, disparity upsampled bilinearly out, then inverted
+  large = np.repeat(np.repeat(frames, 2, 1), 3, 2)
+  shrunk = np.stack([cv2.resize(f, (SIZE, SIZE), interpolation=cv2.INTER_AREA) for f in large])
+  disp = [cv2.resize(1.0 / d, (3 * SIZE, 2 * SIZE), interpolation=cv2.INTER_LINEAR) for d in direct[0](shrunk)[..., 0]]
+  got = model.predict(large, outputs=("depth", "reflectance", "illumination"))
+  assert got["depth"].shape == (3, 2 * SIZE, 3 * SIZE) and got["depth"].dtype == np.float32
+  np.testing.assert_allclose(got["depth"], 1.0 / np.stack(disp), rtol=1e-4)
+  assert got["reflectance"].shape == (3, 2 * SIZE, 3 * SIZE, 3) and got["illumination"].shape == (3, 2 * SIZE, 3 * SIZE)
+  assert model.predict(large, model_res=True)["depth"].shape == (3, SIZE, SIZE)
+  for bad, match in ((frames[..., :2], r"expected one RGB frame \[H, W, 3\]"), (frames * 1.0, "in \\[0, 1\\]"),
+                     (frames.astype(np.int32), "dtype int32")):
+    with pytest.raises(ValueError, match=match):
+      model.predict(bad)
+  with pytest.raises(ValueError, match="expected some of"):
+    model.predict(frames, outputs=("normals",))
+
+
+def test_exported_model_runs_with_jax_and_numpy_alone_and_equals_predict(trained, tmp_path):
+  _, workdir, _ = trained
+  out = tmp_path / "exported"
+  assert cli.main(["export", "--checkpoint", str(workdir), "--out", str(out)]) == 0
+  metadata = json.loads((out / "metadata.json").read_text())
+  assert (metadata["height"], metadata["width"]) == (SIZE, SIZE) and metadata["platforms"] == ["cpu", "cuda", "tpu"]
+  frames = np.random.default_rng(2).integers(0, 256, (5, SIZE, SIZE, 3), dtype=np.uint8)
+  np.save(tmp_path / "frames.npy", frames)
+  # the package, Flax, orbax and OpenCV made unimportable: run.py needs jax and numpy only
+  blocked = "delightmono_jax flax orbax optax cv2 grain".split()
+  script = (f"import runpy, sys\nfor name in {blocked!r}: sys.modules[name] = None\n"
+            f"sys.argv = ['run.py', 'frames.npy', 'depth.npy', '--batch-size', '2']\n"
+            f"runpy.run_path({str(out / 'run.py')!r}, run_name='__main__')\n")
+  done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+  assert done.returncode == 0, done.stderr
+  depth = np.load(tmp_path / "depth.npy")
+  assert depth.shape == (5, SIZE, SIZE) and depth.dtype == np.float32
+  expected = delightmono_jax.load_model(workdir).predict(frames, model_res=True)["depth"]
+  np.testing.assert_allclose(depth, expected, rtol=1e-5)
+  np.save(tmp_path / "small.npy", frames[:, :32])
+  done = subprocess.run([sys.executable, str(out / "run.py"), "small.npy", "x.npy"], cwd=tmp_path,
+                        capture_output=True, text=True, timeout=300)
+  assert done.returncode == 2 and f"expected uint8 [N, {SIZE}, {SIZE}, 3]" in done.stderr
+  with pytest.raises(FileExistsError, match="already exists"):
+    cli.main(["--debug", "export", "--checkpoint", str(workdir), "--out", str(out)])
+  with pytest.raises(ValueError, match="expected some of"):
+    cli.main(["--debug", "export", "--checkpoint", str(workdir), "--out", str(tmp_path / "x"), "--platforms", "gpu"])
+
+
+@needs_torch
+def test_monodepth2_export_loads_strictly_into_the_torch_networks_and_reads_back(trained, tmp_path):
+  _, workdir, _ = trained
+  out = tmp_path / "md2"
+  assert cli.main(["export", "--checkpoint", str(workdir), "--out", str(out), "--format", "monodepth2"]) == 0
+  files = {stem: torch.load(out / f"{stem}.pth", weights_only=True) for stem in ("encoder", "depth", "pose_encoder",
+                                                                                  "pose")}
+  assert (files["encoder"]["height"], files["encoder"]["width"], files["encoder"]["use_stereo"]) == (SIZE, SIZE, False)
+  strip = lambda sd: {k[len("encoder."):]: v for k, v in sd.items() if k.startswith("encoder.")}
+  encoder, decoder = _torch_resnet(18), _torch_depth_decoder(models.encoder_channels(18))
+  encoder.load_state_dict(strip(files["encoder"]))   # strict: every key present, none left over
+  decoder.load_state_dict(files["depth"])
+  pose_encoder, pose_decoder = _torch_resnet(18, num_input_images=2), _torch_pose_decoder(models.encoder_channels(18))
+  pose_encoder.load_state_dict(strip(files["pose_encoder"]))
+  pose_decoder.load_state_dict(files["pose"])
+  _, variables = restore_for_inference(workdir)
+  images = np.random.default_rng(3).uniform(size=(2, SIZE, SIZE, 3)).astype(np.float32)
+  with torch.no_grad():
+    reference = decoder.eval()(encoder.eval()(_to_torch_images(images)))
+    pairs = np.concatenate([images, images[::-1]], -1)
+    axisangle, translation = pose_decoder.eval()(pose_encoder.eval()(_to_torch_images(pairs))[-1])
+  ours = models.DepthNet(18).apply(variables["depth"], images, train=False)
+  for scale in reference:
+    _assert_close(ours[scale], reference[scale])
+  ours_pose = models.PoseNet(18).apply(variables["pose"], pairs, train=False)
+  _assert_close(ours_pose[0], axisangle[:, 0, 0])
+  _assert_close(ours_pose[1], translation[:, 0, 0])
+  imported = import_weights(monodepth2_dir=str(out))   # and back through import-weights
+  for group in ("depth", "pose"):
+    for (path, a), (_, b) in zip(jax.tree_util.tree_leaves_with_path(imported[group]),
+                                 jax.tree_util.tree_leaves_with_path(jax.device_get(variables[group])), strict=True):
+      np.testing.assert_array_equal(a, b, err_msg=jax.tree_util.keystr(path))
+
+
+def test_the_readme_python_example_runs_as_written(trained, monkeypatch, capsys):
+  _, workdir, _ = trained
+  readme = (ROOT / "README.md").read_text()
+  example = readme.split("```python\n", 1)[1].split("```", 1)[0]
+  assert 'load_model("runs/quickstart")' in example
+  exec(compile(example.replace('"runs/quickstart"', repr(str(workdir))), "README.md", "exec"), {})
+  assert capsys.readouterr().out.split() == ["(2,", "480,", "640)", "(2,", "480,", "640,", "3)", "(2,", "480,", "640)",
+                                             "eval_integration"]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from delightmono_jax import config, models
+from delightmono_jax import progress as progress_lib
 from delightmono_jax.data import image_io
 from delightmono_jax.eval import export, inference, predict_cli
 
@@ -165,15 +166,17 @@ def test_mixed_sizes_fail_and_leave_nothing(tmp_path, model):
 def test_the_progress_line_counts_frames_per_second_and_the_eta_from_the_first_batch(monkeypatch):
   import io
   clock = iter([100.0, 104.0, 106.0])       # the first batch ends at 100 s (it compiles), then 2 s per batch
-  monkeypatch.setattr(predict_cli.time, "perf_counter", lambda: next(clock))
+  monkeypatch.setattr(progress_lib.time, "perf_counter", lambda: next(clock))
   stream = io.StringIO()
-  progress = predict_cli.Progress(20, stream)
-  progress.update(4)
-  assert stream.getvalue().endswith("4/20 - frames/s ETA --:--:--")
-  progress.update(4)
-  assert stream.getvalue().endswith("8/20 1.00 frames/s ETA 00:00:12")
-  progress.update(4)
-  assert stream.getvalue().endswith("12/20 1.33 frames/s ETA 00:00:06")
+  progress = progress_lib.Progress("predict", 20, stream=stream)
+  progress.advance(4)
+  assert stream.getvalue().endswith("predict [####                ] 4/20 frames | - frames/s | ETA --:--:--")
+  progress.advance(4)
+  assert stream.getvalue().endswith("8/20 frames | 1.00 frames/s | ETA 00:00:12")
+  progress.advance(4, note="seq_1")
+  assert stream.getvalue().endswith("12/20 frames | 1.33 frames/s | ETA 00:00:06 | seq_1   ")
+  progress.message("done")
+  assert stream.getvalue().endswith("seq_1   \ndone\n")
 
 
 def test_bad_inputs_give_clear_errors(tmp_path, model):

@@ -16,7 +16,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 # import name -> distribution name, where they differ
 DISTRIBUTIONS = {"cv2": "opencv-python-headless", "orbax": "orbax-checkpoint", "tensorboardX": "tensorboardx"}
-OPTIONAL = {"torch"}   # imported only to read .pth files, which says to install the [torch] extra when missing
+# imported only where needed, saying which extra to install when missing: torch (.pth files), matplotlib (plot)
+OPTIONAL = {"torch", "matplotlib"}
 
 
 def test_the_package_list_holds_every_subpackage():
@@ -44,7 +45,8 @@ def _names(requirements):
 
 def test_every_imported_module_is_a_declared_dependency():
   declared = _names(PYPROJECT["project"]["dependencies"])
-  extras = _names(PYPROJECT["project"]["optional-dependencies"]["torch"])
+  extras = _names(PYPROJECT["project"]["optional-dependencies"]["torch"] +
+                  PYPROJECT["project"]["optional-dependencies"]["plot"])
   for module in _imported_modules():
     name = DISTRIBUTIONS.get(module, module).lower()
     assert name in (extras if module in OPTIONAL else declared), module
@@ -72,6 +74,25 @@ def test_the_wheel_ships_every_config_and_the_licence(installed):
   assert shipped == sorted(p.name for p in (ROOT / "configs").glob("*.py"))
   licence = next(installed.glob("delightmono_jax-*.dist-info/licenses/LICENSE")).read_text()
   assert "Apache License" in licence and "Version 2.0, January 2004" in licence
+
+
+def test_the_wheel_ships_the_type_marker_and_the_exported_models_script(installed):
+  assert (installed / "delightmono_jax" / "py.typed").is_file()
+  assert (installed / "delightmono_jax" / "eval" / "exported_run.py").is_file()
+
+
+def test_the_cuda12_extra_is_jax_s_own_at_the_pinned_version():
+  """The README's GPU line: `.[cuda12]` asks for jax[cuda12] at the pinned jax, and that jax release's extra
+  brings the CUDA 12 plugin of the same version (what `pip install --dry-run -e ".[cuda12]"` resolved to, in
+  benchmarks/RESULTS.md)."""
+  import importlib.metadata
+  pinned = next(r for r in PYPROJECT["project"]["dependencies"] if r.startswith("jax=="))
+  assert PYPROJECT["project"]["optional-dependencies"]["cuda12"] == [pinned.replace("jax==", "jax[cuda12]==")]
+  version = pinned.split("==")[1]
+  assert importlib.metadata.version("jax") == version
+  requires = importlib.metadata.metadata("jax").get_all("Requires-Dist")
+  plugin = [r for r in requires if r.startswith("jax-cuda12-plugin") and 'extra == "cuda12"' in r]
+  assert plugin and f">={version}" in plugin[0] and f"<={version}" in plugin[0], plugin
 
 
 def test_a_config_name_works_from_the_installed_package(installed, tmp_path):

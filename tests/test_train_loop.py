@@ -24,8 +24,8 @@ def _cfg(max_steps, **train):
   cfg = config_lib.Config(name="loop_test")
   return dataclasses.replace(
       cfg, data=dataclasses.replace(cfg.data, height=32, width=32, augment=True),
-      train=dataclasses.replace(cfg.train, batch_size=2, max_steps=max_steps, log_every=1, image_every=3,
-                                checkpoint_every=2, val_max_batches=1, **train))
+      train=dataclasses.replace(cfg.train, **{**dict(batch_size=2, max_steps=max_steps, log_every=1, image_every=3,
+                                                     checkpoint_every=2, val_max_batches=1), **train}))
 
 
 def _params(state):
@@ -45,6 +45,24 @@ def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, tmp_
   # validation ran at the end of the epoch (4 steps) and of the run, with the loss terms by name
   assert [v["step"] for v in whole.validation] == [4, 6] and "val/pe_image" in whole.validation[0]
   assert (tmp_path / "whole" / "metrics.jsonl").read_text().count("\n") >= 6
+
+
+def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, tmp_path):
+  networks = tiny_networks()
+  every = loop.train(_cfg(6), tmp_path / "every", dataset, networks=networks)
+  windowed = loop.train(_cfg(6, log_every=3), tmp_path / "windowed", dataset, networks=networks)
+  assert [h["step"] for h in windowed.history] == [3, 6] and [h["log_window"] for h in windowed.history] == [3, 3]
+  for row, steps in zip(windowed.history, (every.history[:3], every.history[3:])):
+    for key in ("loss", "loss/pe_image", "loss/smoothness"):
+      np.testing.assert_allclose(row[key], np.mean([h[key] for h in steps]), rtol=1e-5, err_msg=key)
+  info = json.loads((tmp_path / "windowed" / "run_info.json").read_text())
+  assert info["start_step"] == 0 and info["libraries"]["jax"] == jax.__version__ and info["command"]
+  assert info["devices"][0]["platform"] == "cpu" and len(info["package"]["commit"]) >= 7
+  events = b"".join(p.read_bytes() for p in (tmp_path / "windowed" / "tensorboard").iterdir())
+  assert b"_hparams_/experiment" in events and b"optim.learning_rate" in events   # the config as hyperparameters
+  loop.train(_cfg(8, log_every=3), tmp_path / "windowed", dataset, resume=True, networks=networks)
+  info = json.loads((tmp_path / "windowed" / "run_info.json").read_text())
+  assert info["start_step"] == 6 and [p["start_step"] for p in info["previous"]] == [0]
 
 
 def test_a_fresh_run_refuses_a_workdir_with_checkpoints(dataset, tmp_path):

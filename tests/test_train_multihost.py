@@ -149,7 +149,30 @@ def test_bad_environment_is_refused(environ, message):
 
 def test_environment_to_initialize_arguments():
   assert distributed.distributed_args({}) is None
-  assert distributed.initialize_from_env({}) is False
+  assert distributed.initialize_from_env({}) is None
   environ = {distributed.COORDINATOR: "10.0.0.1:5000", distributed.NUM_PROCESSES: "3", distributed.PROCESS_ID: "2"}
   assert distributed.distributed_args(environ) == {"coordinator_address": "10.0.0.1:5000", "num_processes": 3,
                                                    "process_id": 2}
+
+
+SLURM = {"SLURM_JOB_ID": "77", "SLURM_STEP_NODELIST": "node[1-2]", "SLURM_NTASKS": "2", "SLURM_PROCID": "1",
+         "SLURM_LOCALID": "0"}
+OMPI = {"OMPI_MCA_orte_hnp_uri": "1.2.3.4:5", "OMPI_COMM_WORLD_SIZE": "4", "OMPI_COMM_WORLD_RANK": "0"}
+
+
+@pytest.mark.parametrize("environ, expected", [
+    (SLURM, "Slurm"), (OMPI, "Open MPI"),
+    ({**SLURM, "SLURM_NTASKS": "1"}, None),                              # a one-task Slurm job: a single-host run
+    ({k: v for k, v in SLURM.items() if k != "SLURM_STEP_NODELIST"}, None),   # what JAX detects Slurm by, incomplete
+    ({**OMPI, "OMPI_COMM_WORLD_SIZE": "1"}, None), ({}, None),
+])
+def test_cluster_detection_and_the_fallback_to_jax_s_own(environ, expected, monkeypatch):
+  calls = []
+  monkeypatch.setattr(distributed.jax.distributed, "initialize", lambda **kwargs: calls.append(kwargs))
+  assert distributed.detected_cluster(environ) == expected
+  assert distributed.initialize_from_env(environ) == expected
+  assert calls == ([{}] if expected else [])   # no arguments: JAX reads the cluster manager's variables itself
+  calls.clear()   # the project's variables win over a cluster manager's
+  coordinator = {distributed.COORDINATOR: "10.0.0.1:5000", distributed.NUM_PROCESSES: "2", distributed.PROCESS_ID: "0"}
+  assert distributed.initialize_from_env({**environ, **coordinator}) == distributed.COORDINATOR
+  assert calls == [{"coordinator_address": "10.0.0.1:5000", "num_processes": 2, "process_id": 0}]

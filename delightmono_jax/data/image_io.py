@@ -120,6 +120,14 @@ def resize(image: np.ndarray, height: int, width: int) -> np.ndarray:
   return cv2.resize(image, (width, height), interpolation=interpolation)
 
 
+def resize_bilinear(x: np.ndarray, height: int, width: int) -> np.ndarray:
+  """A map ``[h, w]`` or ``[h, w, C]`` -> ``[height, width(, C)]`` by bilinear interpolation (half-pixel centres),
+  the way model outputs go back to a frame's size (Monodepth2's ``test_simple.py``); identity at the same size."""
+  if x.shape[:2] == (height, width):
+    return x
+  return cv2.resize(x, (width, height), interpolation=cv2.INTER_LINEAR).reshape((height, width) + x.shape[2:])
+
+
 def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
   """bool ``[h, w]`` -> bool ``[height, width]``: a pixel is inside where every pixel under it was (area
   interpolation when shrinking, nearest when enlarging)."""

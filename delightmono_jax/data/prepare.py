@@ -23,6 +23,7 @@ from delightmono_jax.data import image_io
 from delightmono_jax.data import video as video_lib
 from delightmono_jax.data import intrinsics
 from delightmono_jax.data import splits
+from delightmono_jax.progress import Progress
 
 _log = logging.getLogger(__name__)
 # AF-SfMLearner's test keyframes; the rest of the keyframes are split into train and val.
@@ -133,9 +134,11 @@ def prepare_scared(raw: str, out: str, splits_dir: str | None = None, test_keyfr
   if not keyframes:
     raise FileNotFoundError(f"no dataset_N/keyframe_M folders under {raw!r} (expected raw SCARED)")
   frames, points = {}, {}
+  bar = Progress("prepare", len(keyframes), "keyframes")
   with tempfile.TemporaryDirectory() as scratch:
-    for dataset, keyframe, path in keyframes:
+    for done, (dataset, keyframe, path) in enumerate(keyframes):
       seq = splits.scared_sequence_name(dataset, keyframe)
+      bar.update(done, seq)
       video = os.path.join(path, "data", "rgb.mp4")
       if not os.path.isfile(video):
         report.skipped.append(f"{path}: no data/rgb.mp4 (keyframe without video)")
@@ -145,6 +148,8 @@ def prepare_scared(raw: str, out: str, splits_dir: str | None = None, test_keyfr
       points[seq] = _scene_points_dir(os.path.join(path, "data"), scratch)
       report.sequences += 1
       report.frames += count
+    bar.update(len(keyframes))
+    bar.close()
     if splits_dir:
       lines, present = {}, {seq: set(ns) for seq, ns in frames.items()}
       for name in ("train", "val", "test"):
@@ -222,7 +227,9 @@ def prepare_hamlyn(raw: str, out: str, test_sequences=None, skip_bad: bool = Fal
   if not sequences:
     raise FileNotFoundError(f"no rectifiedNN/image01 folders under {raw!r} (expected rectified Hamlyn)")
   frames, with_depth = {}, {}
-  for seq, folder in sorted(sequences.items()):
+  bar = Progress("prepare", len(sequences), "sequences")
+  for done, (seq, folder) in enumerate(sorted(sequences.items())):
+    bar.update(done, seq)
     images = _numbered(os.path.join(folder, "image01"), (".jpg", ".jpeg", ".png"))
     if not images:
       bad_item(report, skip_bad, f"{folder}/image01 holds no frames", FileNotFoundError)
@@ -243,6 +250,8 @@ def prepare_hamlyn(raw: str, out: str, test_sequences=None, skip_bad: bool = Fal
     frames[seq], with_depth[seq] = sorted(images), sorted(set(images) & set(depths))
     report.sequences += 1
     report.frames += len(images)
+  bar.update(len(sequences))
+  bar.close()
   tests = set(frames) if test_sequences is None else set(test_sequences)
   lines = {"train": [], "val": [], "test": []}
   for seq in sorted(frames):

@@ -15,6 +15,7 @@ from delightmono_jax.data import fov_mask, image_io, intrinsics
 from delightmono_jax.data import video as video_lib
 from delightmono_jax.data.folder import IMAGE_EXTENSIONS
 from delightmono_jax.data.prepare import Report, bad_item
+from delightmono_jax.progress import Progress
 
 ASSUMED_WARNING = ("the intrinsics are assumed, not calibrated: depth and pose are only relative (no metric scale, "
                    "and shapes and angles carry the error of the assumed focal length)")
@@ -132,9 +133,12 @@ def _write_frames(video, out, every, box, report, skip_bad):
   def unreadable(index, total):
     bad_item(report, skip_bad, f"video {video!r}: frame {index} of {total} cannot be read")
 
+  bar = Progress("prepare", video_lib.probe(video).count, "frames")
   for index, frame in video_lib.frames(video, on_unreadable=unreadable):
     if index % every == 0:
       cv2.imwrite(os.path.join(out, f"{report.frames:06d}.png"), frame[y0:y1, x0:x1])
       report.frames += 1
+    bar.update(index + 1, f"{report.frames} written")
+  bar.close()
   if report.frames == 0:
     raise ValueError(f"video {video!r} holds no readable frame")

@@ -1,30 +1,55 @@
-"""`delightmono evaluate`: score a checkpoint's depth on a split under a named protocol.
+"""`delightmono evaluate`: score a checkpoint's depth, or saved predictions of any method, on a split under a named
+protocol.
 
-Prints the protocol, the frame counts, the scale ratios and a table (the paper's column order, 95% CIs), then the
-errors by illumination quartile (ground-truth illumination on synthetic data, image brightness otherwise) and, on
-synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (everything) and PREFIX.csv
-(one row per line of the table). With ground-truth poses (on by default where the split has them, ``--pose`` /
-``--no-pose``) it also scores the pose net on consecutive pairs (:mod:`.trajectories`): the legacy 5-frame
-snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM trajectories under PREFIX_trajectories/.
+Prints the protocol, the frame counts, the scale ratios and a table (the paper's column order, 95% CIs), a flat-wall
+reference, then the errors by illumination quartile (ground-truth illumination on synthetic data, image brightness
+otherwise) and, on synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (everything) and
+PREFIX.csv (one row per line of the table). With ground-truth poses (on by default where the split has them,
+``--pose`` / ``--no-pose``) it also scores the pose net on consecutive pairs (:mod:`.trajectories`): the legacy
+5-frame snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM trajectories under PREFIX_trajectories/.
+``--flip-tta`` scores Monodepth2's flip post-processing of the disparity (:mod:`delightmono_jax.ops.flip_tta`).
 A pixel outside the data's field of view never counts: the datasets give it a ground-truth depth of 0 (invalid).
+
+``--pred-disps FILE.npy|DIR`` scores saved predictions instead of a checkpoint, as Monodepth2's
+``--ext_disp_to_eval``: FILE.npy holds one prediction per frame of the split, in split order ([N, h, w] or
+[N, h, w, 1]); DIR one .npy per frame, in sorted name order. They are disparities of any scale (``--pred-kind
+disp``) or depths (``--pred-kind depth``, inverted); a value that is not finite and positive is an error. The dataset
+kind comes from ``--dataset``, the protocol from ``--protocol`` or the dataset's; the frames are read at the
+resolution of the first prediction (their brightness gives the strata on real data). No pose and no decomposition
+is scored, and a checkpoint beside it is refused rather than half used.
+
+Both run the same scoring (:func:`score`) on per-frame lists (:func:`collect`); :func:`evaluate_model` (a model given
+as functions, e.g. by ``train.final_eval``) and :func:`evaluate_predictions` take keyword arguments, :func:`evaluate`
+and :func:`run` are the command's.
 """
 import argparse
+import os
 import sys
 
 import numpy as np
 
 from delightmono_jax.data import build_dataset, pipeline
 from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified, trajectories
+from delightmono_jax.progress import Progress
 
 GROUND_TRUTH_DATASETS = ("folder", "hamlyn", "scared", "synthetic")
+PRED_KINDS = ("disp", "depth")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-  parser.add_argument("--checkpoint", required=True, help="training workdir or checkpoint directory")
+  parser.add_argument("--checkpoint", help="training workdir or checkpoint directory: the model to score")
+  parser.add_argument("--pred-disps", metavar="FILE.npy|DIR",
+                      help="score saved predictions instead of a checkpoint: FILE.npy [N, h, w(, 1)] in split order, "
+                           "or DIR of one .npy per frame whose sorted names follow the split order")
+  parser.add_argument("--pred-kind", choices=PRED_KINDS, default="disp",
+                      help="what --pred-disps holds: disparities of any scale (as Monodepth2 saves them) or depths")
+  parser.add_argument("--flip-tta", action="store_true",
+                      help="Monodepth2's post-processing: the disparity combined with that of the flipped image")
   parser.add_argument("--data", required=True, help="dataset root (folder: the frames, with depth/NAME.npy|.png)")
   parser.add_argument("--split", default="test",
                       help="split name: DATA/splits/{split}_files.txt (folder: every frame with a depth file)")
-  parser.add_argument("--dataset", choices=GROUND_TRUTH_DATASETS, help="default: the checkpoint config's")
+  parser.add_argument("--dataset", choices=GROUND_TRUTH_DATASETS,
+                      help="default: the checkpoint config's (needed with --pred-disps)")
   parser.add_argument("--protocol", choices=sorted(protocols.PRESETS),
                       help="default: the checkpoint's data.protocol on its own dataset, else the dataset's "
                            "(scared_af / hamlyn_endodac / synthetic)")
@@ -36,60 +61,61 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--out", help="FILE_PREFIX for FILE_PREFIX.json and FILE_PREFIX.csv")
 
 
-def choose_protocol(args, cfg, dataset_kind: str) -> protocols.Protocol:
-  """``--protocol``, else the one the model was trained and validated with when it is scored on its own dataset,
-  else the dataset's."""
-  overrides = {k: v for k, v in (("scaling", args.scaling), ("scale_scope", args.scale_scope)) if v}
-  trained_with = cfg.data.protocol if dataset_kind == cfg.data.dataset else ""
-  return protocols.protocol_for(dataset_kind, args.protocol or trained_with, **overrides)
+def open_split(kind: str, data: str, split: str, height: int, width: int, protocol: str = "", scaling=None,
+               scale_scope=None, trained_with: str = ""):
+  """-> (the split's frames with their ground truth, read at height x width; the protocol: ``protocol``, else
+  ``trained_with``, else the dataset's, with the ``scaling``/``scale_scope`` overrides). Announces the run."""
+  if kind not in GROUND_TRUTH_DATASETS:
+    raise ValueError(f"--dataset {kind!r}: evaluation needs ground truth; expected one of {GROUND_TRUTH_DATASETS}")
+  overrides = {k: v for k, v in (("scaling", scaling), ("scale_scope", scale_scope)) if v}
+  chosen = protocols.protocol_for(kind, protocol or trained_with, **overrides)
+  dataset = build_dataset(kind, data, split, height, width, frame_offsets=(0,), augment=False, ground_truth=True)
+  if "depth_gt" not in dataset.sample(0):
+    raise ValueError(f"split {split!r} of {data!r} has no ground-truth depth (expected "
+                     f"{dataset.ground_truth_file(dataset.samples[0])})")
+  print(f"evaluating {len(dataset)} frames of split {split!r} of {data} ({kind}, protocol {chosen.name})",
+        file=sys.stderr, flush=True)
+  return dataset, chosen
 
 
-def collect(dataset, predictor: inference.InferenceFn, batch_size: int) -> dict:
-  """Runs the model over the dataset -> lists per frame (gt depth, disparity, sequence, illumination value, and
-  where the data has them albedo/illumination maps with the predicted reflectance and light field)."""
+def collect(dataset, outputs_of, batch_size: int) -> dict:
+  """The frames of ``dataset`` in order -> lists per frame (gt depth, disparity, sequence, illumination value, and
+  where the data and the outputs have them albedo/illumination maps with the predicted reflectance and light field).
+  ``outputs_of(batch)`` -> {"disp", optionally "reflectance" and "light"}, each indexable by the batch's items."""
   frames = {"gt": [], "disp": [], "sequence": [], "strata": [], "reflectance": [], "albedo": [], "light": [],
             "illumination": []}
+  bar = Progress("evaluate", len(dataset), "frames")
   for batch in pipeline.eval_batches(dataset, batch_size):
     images = batch["images"][:, 0]
-    outputs = predictor(images)
+    outputs = outputs_of(batch)
+    bar.advance(int(np.sum(batch["mask"])))
     for i in np.flatnonzero(batch["mask"]):
-      gt = batch["depth_gt"][i]
-      frames["gt"].append(gt)
+      frames["gt"].append(batch["depth_gt"][i])
       frames["disp"].append(outputs["disp"][i])
       frames["sequence"].append(dataset.samples[int(batch["index"][i])].sequence)
       if "illumination_gt" in batch:
         frames["strata"].append(batch["illumination_gt"][i])
       else:
         frames["strata"].append(stratified.brightness(images[i] / 255.0))
-      if "albedo_gt" in batch and "illumination_gt" in batch:
+      if "albedo_gt" in batch and "illumination_gt" in batch and "reflectance" in outputs:
         frames["reflectance"].append(outputs["reflectance"][i])
         frames["albedo"].append(batch["albedo_gt"][i])
         frames["light"].append(outputs["light"][i])
         frames["illumination"].append(batch["illumination_gt"][i])
+  bar.close()
   return frames
 
 
-def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: inference.PoseFn | None = None) -> dict:
-  """The run behind ``run`` with the model given (tests inject one); returns the report it prints and saves.
-  Without ``pose_predictor`` the pose is scored only if ``--pose`` asks for it (then it is an error)."""
-  kind = args.dataset or cfg.data.dataset
-  if kind not in GROUND_TRUTH_DATASETS:
-    raise ValueError(f"--dataset {kind!r}: evaluation needs ground truth; expected one of {GROUND_TRUTH_DATASETS}")
-  protocol = choose_protocol(args, cfg, kind)
-  dataset = build_dataset(kind, args.data, args.split, cfg.data.height, cfg.data.width, frame_offsets=(0,),
-                          augment=False, ground_truth=True)
-  if "depth_gt" not in dataset.sample(0):
-    raise ValueError(f"split {args.split!r} of {args.data!r} has no ground-truth depth (expected "
-                     f"{dataset.ground_truth_file(dataset.samples[0])})")
-  print(f"evaluating {len(dataset)} frames of split {args.split!r} of {args.data} ({kind}, protocol "
-        f"{protocol.name})", file=sys.stderr, flush=True)
-  frames = collect(dataset, predictor, args.batch_size)
+def score(frames: dict, protocol: protocols.Protocol, kind: str, header: dict, out: str | None = None,
+          runs=()) -> dict:
+  """Per-frame lists (:func:`collect`) -> the report, printed, and with ``out`` saved (:func:`write_reports`, and
+  the TUM files of the pose ``runs``): ``header`` (what was scored on which data), the depth scores, the flat-wall
+  reference, the illumination strata, the decomposition where the frames have it and the pose where runs are given."""
   result = depth_eval.evaluate_depth(frames["gt"], frames["disp"], protocol, frames["sequence"])
   strata = stratified.stratified_errors(frames["gt"], frames["disp"], frames["strata"], protocol,
                                         sequences=frames["sequence"])
   strata["source"] = "illumination_gt" if kind == "synthetic" else "image brightness (mean RGB)"
-  report = {"checkpoint": args.checkpoint, "data": args.data, "split": args.split, "dataset": kind,
-            "config": cfg.name, "depth": result.to_dict(), "illumination_strata": strata}
+  report = {**header, "depth": result.to_dict(), "illumination_strata": strata}
   if frames["albedo"]:
     report["decomposition"] = decomposition.decomposition_scores(frames["reflectance"], frames["albedo"],
                                                                  frames["light"], frames["illumination"])
@@ -104,15 +130,105 @@ def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: infere
   if "decomposition" in report:
     print("decomposition: " + ", ".join(f"{k}={v:.4f}" for k, v in report["decomposition"].items()
                                         if k != "num_frames"))
-  runs = pose_runs(args, cfg, kind, dataset, pose_predictor)
   if runs:
     report["pose"] = trajectories.score_runs(runs)
     print_pose(report["pose"])
-  if args.out:
+  if out:
     if runs:
-      report["pose"]["tum_files"] = trajectories.write_trajectories(f"{args.out}_trajectories", runs)
-    write_reports(args.out, report, result)
+      report["pose"]["tum_files"] = trajectories.write_trajectories(f"{out}_trajectories", runs)
+    write_reports(out, report, result)
   return report
+
+
+def evaluate_model(cfg, predictor: inference.InferenceFn, pose_predictor: inference.PoseFn | None = None, *,
+                   data: str, split: str = "test", dataset: str | None = None, protocol: str = "", scaling=None,
+                   scale_scope=None, batch_size: int = 8, out: str | None = None, pose: bool | None = None,
+                   checkpoint: str | None = None, flip_tta: bool = False) -> dict:
+  """Scores a model on a split -> the report that :func:`score` prints and saves.
+
+  Args:
+    cfg: the model's config (its resolution; the dataset kind where ``dataset`` is not given).
+    predictor, pose_predictor: ``inference.make_predictor`` / ``make_pose_predictor``'s functions.
+    data, split: the dataset root and the split's name.
+    dataset: the dataset kind (default ``cfg.data.dataset``).
+    protocol: a preset's name; default: ``cfg.data.protocol`` on the config's own dataset, else the dataset's.
+    scaling, scale_scope: override the protocol's.
+    batch_size, out: the batch size; the report's file prefix (None: not saved).
+    pose: score the pose (None: where the split has ground-truth poses and ``pose_predictor`` is given; True without
+      either is an error).
+    checkpoint, flip_tta: recorded in the report (``flip_tta``: whether ``predictor`` applies it).
+  """
+  kind = dataset or cfg.data.dataset
+  frames_set, chosen = open_split(kind, data, split, cfg.data.height, cfg.data.width, protocol, scaling, scale_scope,
+                                  trained_with=cfg.data.protocol if kind == cfg.data.dataset else "")
+  frames = collect(frames_set, lambda batch: predictor(batch["images"][:, 0]), batch_size)
+  runs = pose_runs(pose, pose_predictor, frames_set, kind, data, split, batch_size)
+  header = {"checkpoint": checkpoint, "data": data, "split": split, "dataset": kind, "config": cfg.name,
+            "flip_tta": flip_tta}
+  return score(frames, chosen, kind, header, out, runs)
+
+
+def read_predictions(path: str) -> tuple[list[np.ndarray], list[str]]:
+  """FILE.npy [N, h, w(, 1)] or DIR of one .npy [h, w(, 1)] per frame (sorted names) -> (N arrays [h, w], the name
+  of each: FILE[i] or DIR/NAME.npy)."""
+  if os.path.isdir(path):
+    files = sorted(name for name in os.listdir(path) if name.endswith(".npy"))
+    if not files:
+      raise ValueError(f"--pred-disps {path!r}: the folder holds no .npy file")
+    names = [os.path.join(path, name) for name in files]
+    arrays = [np.load(name) for name in names]
+  elif path.endswith(".npy"):
+    stacked = np.load(path)
+    if stacked.ndim not in (3, 4):
+      raise ValueError(f"--pred-disps {path!r}: shape {stacked.shape}, expected [N, h, w] or [N, h, w, 1]")
+    names, arrays = [f"{path}[{i}]" for i in range(len(stacked))], list(stacked)
+  else:
+    raise ValueError(f"--pred-disps {path!r}: expected a FILE.npy or a folder of .npy files")
+  maps = []
+  for array, name in zip(arrays, names):
+    if array.ndim == 3 and array.shape[-1] == 1:
+      array = array[..., 0]
+    if array.ndim != 2:
+      raise ValueError(f"{name}: shape {array.shape}, expected one prediction [h, w] or [h, w, 1]")
+    maps.append(array)
+  return maps, names
+
+
+def to_disparities(maps, names, pred_kind: str) -> list[np.ndarray]:
+  """Saved disparities as they are, depths inverted; ValueError naming the first map with a value that is not finite
+  and positive."""
+  disps = []
+  for values, name in zip(maps, names):
+    values = np.asarray(values, np.float32)
+    bad = ~(np.isfinite(values) & (values > 0))
+    if bad.any():
+      raise ValueError(f"{name}: {int(bad.sum())} of {bad.size} values are not finite and positive (the first is "
+                       f"{values[bad][0]}); a saved {pred_kind} must be")
+    disps.append(1.0 / values if pred_kind == "depth" else values)
+  return disps
+
+
+def evaluate_predictions(path: str, *, data: str, dataset: str | None, split: str = "test", pred_kind: str = "disp",
+                         protocol: str = "", scaling=None, scale_scope=None, batch_size: int = 8,
+                         out: str | None = None) -> dict:
+  """Scores saved predictions (:func:`read_predictions`; ``pred_kind`` "disp" or "depth") of the frames of a split
+  in split order -> the report of :func:`score`, with "predictions" and "pred_kind" where a model's has its
+  checkpoint; the arguments as :func:`evaluate_model`'s, ``dataset`` required, the protocol's default the
+  dataset's."""
+  if not dataset:
+    raise ValueError(f"--pred-disps {path!r}: name the dataset kind (--dataset, one of "
+                     f"{', '.join(GROUND_TRUTH_DATASETS)}); without a checkpoint no config gives it")
+  if pred_kind not in PRED_KINDS:
+    raise ValueError(f"--pred-kind {pred_kind!r}: expected one of {PRED_KINDS}")
+  maps, names = read_predictions(path)
+  frames_set, chosen = open_split(dataset, data, split, *maps[0].shape, protocol, scaling, scale_scope)
+  if len(maps) != len(frames_set):
+    raise ValueError(f"--pred-disps {path!r}: {len(maps)} predictions, but split {split!r} of {data} has "
+                     f"{len(frames_set)} frames; expected one per frame, in split order")
+  disps = to_disparities(maps, [f"{name} ({s.where()})" for name, s in zip(names, frames_set.samples)], pred_kind)
+  frames = collect(frames_set, lambda batch: {"disp": [disps[j] for j in batch["index"]]}, batch_size)
+  header = {"predictions": path, "pred_kind": pred_kind, "data": data, "split": split, "dataset": dataset}
+  return score(frames, chosen, dataset, header, out)
 
 
 def flat_wall_reference(frames: dict, protocol: protocols.Protocol, result: depth_eval.DepthResult) -> dict:
@@ -127,18 +243,19 @@ def flat_wall_reference(frames: dict, protocol: protocols.Protocol, result: dept
   return {"metrics": flat.metrics, "ci95": {k: list(v) for k, v in flat.ci95.items()}}
 
 
-def pose_runs(args, cfg, kind: str, dataset, pose_predictor) -> list:
-  """The pose pass when ``--pose`` (or, by default, the split's ground-truth poses) asks for it; else []."""
+def pose_runs(pose: bool | None, pose_predictor, dataset, kind: str, data: str, split: str, batch_size: int) -> list:
+  """The pose pass over ``dataset``'s split when ``pose`` (or, by default, its ground-truth poses) asks for it;
+  else []."""
   has_poses = "pose_gt" in dataset.sample(0)
-  if args.pose is False or (args.pose is None and (not has_poses or pose_predictor is None)):
+  if pose is False or (pose is None and (not has_poses or pose_predictor is None)):
     return []
   if not has_poses:
-    raise ValueError(f"--pose: split {args.split!r} of {args.data} has no ground-truth poses (poses.npy per "
-                     "sequence); run without --pose")
+    raise ValueError(f"--pose: split {split!r} of {data} has no ground-truth poses (poses.npy per sequence); run "
+                     "without --pose")
   if pose_predictor is None:
     raise ValueError("--pose: no pose predictor was given")
-  pairs = trajectories.pair_dataset(kind, args.data, args.split, cfg.data.height, cfg.data.width)
-  return trajectories.collect_runs(pairs, pose_predictor, args.batch_size)
+  pairs = trajectories.pair_dataset(kind, data, split, dataset.height, dataset.width)
+  return trajectories.collect_runs(pairs, pose_predictor, batch_size)
 
 
 def print_pose(pose: dict) -> None:
@@ -166,7 +283,29 @@ def write_reports(prefix: str, report: dict, result: depth_eval.DepthResult) -> 
   export.write_metrics_csv(f"{prefix}.csv", rows, extra_columns=("num_frames", "protocol"))
 
 
+def common_options(args) -> dict:
+  """The command line's keyword arguments of both :func:`evaluate_model` and :func:`evaluate_predictions`."""
+  return dict(data=args.data, split=args.split, dataset=args.dataset, protocol=args.protocol or "",
+              scaling=args.scaling, scale_scope=args.scale_scope, batch_size=args.batch_size, out=args.out)
+
+
+def evaluate(args, cfg, predictor: inference.InferenceFn, pose_predictor: inference.PoseFn | None = None) -> dict:
+  """The command with the model given (tests and benchmarks inject one): :func:`evaluate_model` of ``args``."""
+  return evaluate_model(cfg, predictor, pose_predictor, pose=args.pose, checkpoint=args.checkpoint,
+                        flip_tta=args.flip_tta, **common_options(args))
+
+
 def run(args) -> int:
-  cfg, predictor, pose_predictor = inference.load_predictors(args.checkpoint)
+  if args.pred_disps:
+    model_flags = [flag for flag, given in (("--checkpoint", args.checkpoint), ("--flip-tta", args.flip_tta),
+                                             ("--pose", args.pose)) if given]
+    if model_flags:
+      raise ValueError(f"--pred-disps scores the saved predictions alone; {', '.join(model_flags)} would score a "
+                       "model: give one or the other")
+    evaluate_predictions(args.pred_disps, pred_kind=args.pred_kind, **common_options(args))
+    return 0
+  if not args.checkpoint:
+    raise ValueError("nothing to score: give --checkpoint (a model) or --pred-disps (saved predictions)")
+  cfg, predictor, pose_predictor = inference.load_predictors(args.checkpoint, flip_tta=args.flip_tta)
   evaluate(args, cfg, predictor, pose_predictor)
   return 0

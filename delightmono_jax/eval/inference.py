@@ -7,11 +7,13 @@ import functools
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.ops import geometry, illumination
+from delightmono_jax.ops.flip_tta import post_process_disparity
 from delightmono_jax.ops.metrics import disp_to_depth
 from delightmono_jax.train.forward import to_float
 
@@ -20,8 +22,12 @@ PoseFn = Callable[[np.ndarray], np.ndarray]
 OUTPUTS = ("depth", "reflectance", "illumination")   # each runs its own network
 
 
-def inference_fn(networks, model_cfg, center_range: float = 1.0, outputs=OUTPUTS):
+def inference_fn(networks, model_cfg, center_range: float = 1.0, outputs=OUTPUTS, flip_tta: bool = False):
   """-> jitted ``f(variables, images)`` computing ``outputs`` (a subset of ``OUTPUTS``) and nothing else.
+
+  ``flip_tta``: the disparity is Monodepth2's post-processing (:mod:`delightmono_jax.ops.flip_tta`) of the
+  predictions for the images and for their horizontal flips, both from one forward of the depth net; the
+  reflectance and the light field are those of the images alone.
 
   Args (of ``f``): variables: the four groups (``models.init_variables`` layout); images: [B, H, W, 3] uint8 or
   float in [0, 1] (H, W multiples of 32).
@@ -33,13 +39,21 @@ def inference_fn(networks, model_cfg, center_range: float = 1.0, outputs=OUTPUTS
   if unknown or not outputs:
     raise ValueError(f"outputs {tuple(outputs)}: expected some of {OUTPUTS}")
 
+  def scaled_disparity(depth_variables, images):
+    batch = jnp.concatenate([images, images[:, :, ::-1]]) if flip_tta else images
+    sigmoid = networks.depth.apply(depth_variables, batch, train=False)[0]
+    disp = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)[0]
+    if not flip_tta:
+      return disp
+    return post_process_disparity(disp[:len(images)], disp[len(images):, :, ::-1])
+
   @jax.jit
   def apply(variables, images):
     images = to_float(images)
     result = {}
     if "depth" in outputs:
-      sigmoid = networks.depth.apply(variables["depth"], images, train=False)[0]
-      result["disp"], result["depth"] = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)
+      result["disp"] = scaled_disparity(variables["depth"], images)
+      result["depth"] = 1.0 / result["disp"]
     if "reflectance" in outputs:
       result["reflectance"] = networks.reflectance.apply(variables["reflectance"], images, train=False)
     if "illumination" in outputs:
@@ -87,12 +101,12 @@ def check_variables(networks, variables, height: int, width: int, source: str = 
                        "was written for another model config")
 
 
-def make_predictor(cfg, variables, source: str = "variables", outputs=OUTPUTS) -> InferenceFn:
+def make_predictor(cfg, variables, source: str = "variables", outputs=OUTPUTS, flip_tta: bool = False) -> InferenceFn:
   """Config + variables -> ``predict(images [B, H, W, 3]) -> dict of numpy arrays`` (see :func:`inference_fn`)."""
   cfg = config_lib.resolve(cfg)
   networks = models.build_networks(cfg.model)
   check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
-  apply = inference_fn(networks, cfg.model, cfg.loss.center_range, outputs)
+  apply = inference_fn(networks, cfg.model, cfg.loss.center_range, outputs, flip_tta)
   device_variables = jax.device_put(variables)
 
   def predict(images):
@@ -117,15 +131,15 @@ def _restore(checkpoint: str):
   return restore_for_inference(checkpoint)
 
 
-def load_predictor(checkpoint: str, outputs=OUTPUTS):
+def load_predictor(checkpoint: str, outputs=OUTPUTS, flip_tta: bool = False):
   """A training workdir or checkpoint directory -> (cfg, predict) via ``train.checkpoint.restore_for_inference``."""
   cfg, variables = _restore(checkpoint)
-  return cfg, make_predictor(cfg, variables, source=f"checkpoint {checkpoint!r}", outputs=outputs)
+  return cfg, make_predictor(cfg, variables, source=f"checkpoint {checkpoint!r}", outputs=outputs, flip_tta=flip_tta)
 
 
-def load_predictors(checkpoint: str):
+def load_predictors(checkpoint: str, flip_tta: bool = False):
   """Like :func:`load_predictor`, -> (cfg, predict, predict_pose)."""
   cfg, variables = _restore(checkpoint)
   source = f"checkpoint {checkpoint!r}"
-  return (cfg, make_predictor(cfg, variables, source=source),
+  return (cfg, make_predictor(cfg, variables, source=source, flip_tta=flip_tta),
           make_pose_predictor(cfg, variables, source=source, check=False))

@@ -21,14 +21,12 @@ overlapped with the model call (one jit program: the last batch is padded).
 import argparse
 import concurrent.futures
 import dataclasses
-import json
 import os
 import pathlib
 import queue
 import shutil
 import sys
 import threading
-import time
 
 import cv2
 import numpy as np
@@ -36,7 +34,7 @@ import numpy as np
 from delightmono_jax.data import fov_mask, image_io, intrinsics
 from delightmono_jax.data import video as video_lib
 from delightmono_jax.data.folder import frames_fov_mask, list_frames, read_frames
-from delightmono_jax.durations import eta_text
+from delightmono_jax.progress import Progress
 from delightmono_jax.eval import depth_eval, export, inference, protocols
 
 _END = object()
@@ -136,29 +134,6 @@ class FrameSource:
       yield pathlib.Path(file).stem, image
 
 
-class Progress:
-  """A one-line progress bar on stderr: frames/s and the ETA count from the first batch's end (it compiles)."""
-
-  def __init__(self, total: int, stream=sys.stderr):
-    self.total, self.done, self.stream = max(total, 1), 0, stream
-    self.first = None       # (time, frames done) when the first batch was written
-
-  def update(self, n: int) -> None:
-    self.done += n
-    now = time.perf_counter()
-    if self.first is None:
-      self.first = (now, self.done)
-    rate = (self.done - self.first[1]) / (now - self.first[0]) if self.done > self.first[1] else float("nan")
-    rate_text = f"{rate:.2f}" if np.isfinite(rate) else "-"
-    filled = min(30, 30 * self.done // self.total)
-    self.stream.write(f"\rpredict [{'#' * filled}{' ' * (30 - filled)}] {self.done}/{self.total} "
-                      f"{rate_text} frames/s ETA {eta_text(max(self.total - self.done, 0) / rate)}")
-    self.stream.flush()
-
-  def close(self) -> None:
-    self.stream.write("\n")
-
-
 def _read_batches(source, batch_size, height, width, out_queue):
   """Reader thread: (names, frames as read, uint8 [b, H, W, 3] resized for the model) tuples, then _END (or the
   exception)."""
@@ -246,10 +221,7 @@ class Writer:
     return frames[0].ratio
 
   def _at_output(self, x) -> np.ndarray:
-    """A model-resolution map [h, w, C] -> [H, W, C] at the output resolution (bilinear, half-pixel centres)."""
-    if x.shape[:2] == self.out_hw:
-      return x
-    return cv2.resize(x, self.out_hw[::-1], interpolation=cv2.INTER_LINEAR).reshape(self.out_hw + x.shape[2:])
+    return image_io.resize_bilinear(x, *self.out_hw)
 
   def write(self, names, frames, outputs, fps):
     for i, name in enumerate(names):
@@ -320,7 +292,7 @@ def predict(args, cfg, predictor: inference.InferenceFn, plan: Plan | None = Non
   batches = queue.Queue(maxsize=3)
   reader = threading.Thread(target=_read_batches, args=(source, args.batch_size, *model_hw, batches), daemon=True)
   writer = None
-  progress = Progress(source.count)
+  progress = Progress("predict", source.count)
   pending, written = [], 0
   try:
     writer = Writer(partial, args, plan, out_hw, K, mask)
@@ -333,7 +305,7 @@ def predict(args, cfg, predictor: inference.InferenceFn, plan: Plan | None = Non
         padded = np.concatenate([frames, np.repeat(frames[-1:], args.batch_size - len(names), 0)])
         outputs = {k: v[:len(names)] for k, v in predictor(padded).items()}
         pending.append(pool.submit(writer.write, names, originals, outputs, fps))
-        pending[-1].add_done_callback(lambda f, n=len(names): progress.update(n) if not f.exception() else None)
+        pending[-1].add_done_callback(lambda f, n=len(names): progress.advance(n) if not f.exception() else None)
         written += len(names)
         if len(pending) > 2:          # bounded: at most two batches wait for the writer
           pending.pop(0).result()

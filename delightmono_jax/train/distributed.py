@@ -6,6 +6,10 @@ Every process runs the same command with
   DELIGHTMONO_NUM_PROCESSES=N
   DELIGHTMONO_PROCESS_ID=i            0 .. N-1, distinct per process
 
+Without them, a job that a cluster manager started as several processes (a Slurm step of more than one task, or
+Open MPI's ``mpirun -n N`` with N > 1) is joined by ``jax.distributed.initialize()`` alone, which reads the
+manager's own variables (JAX's cluster detection); one process is a single-host run.
+
 After initialisation ``jax.devices()`` lists the devices of every process, ``sharding.make_mesh()`` spans them
 and each process feeds ``batch_size / N`` items through ``sharding.shard_batch``. On CPU the cross-process
 collectives are gloo over TCP (jax 0.10's default ``jax_cpu_collectives_implementation``). The coordinator binds
@@ -45,10 +49,33 @@ def distributed_args(environ=None) -> dict | None:
   return {"coordinator_address": coordinator, "num_processes": num_processes, "process_id": process_id}
 
 
-def initialize_from_env(environ=None) -> bool:
-  """Joins the multi-process run the environment describes; -> whether it did. Call it before any JAX
-  computation (JAX refuses once its backends exist)."""
+# a cluster manager's variables that JAX's detection reads (jax/_src/clusters): the ones it needs, and the count
+CLUSTERS = {
+    "Slurm": (("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PROCID", "SLURM_LOCALID"),
+              "SLURM_NTASKS"),
+    "Open MPI": (("OMPI_MCA_orte_hnp_uri", "OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK"), "OMPI_COMM_WORLD_SIZE"),
+}
+
+
+def detected_cluster(environ=None) -> str | None:
+  """The cluster manager that started this process as one of several, by the variables JAX detects it by; else
+  None."""
+  environ = os.environ if environ is None else environ
+  for name, (required, count) in CLUSTERS.items():
+    if all(var in environ for var in required) and environ[count].strip().isdigit() and int(environ[count]) > 1:
+      return name
+  return None
+
+
+def initialize_from_env(environ=None) -> str | None:
+  """Joins the multi-process run the environment describes -> how ("DELIGHTMONO_COORDINATOR", or the cluster
+  manager's name), None for a single-process run. Call it before any JAX computation (JAX refuses once its backends
+  exist)."""
   args = distributed_args(environ)
   if args is not None:
     jax.distributed.initialize(**args)
-  return args is not None
+    return COORDINATOR
+  cluster = detected_cluster(environ)
+  if cluster is not None:
+    jax.distributed.initialize()
+  return cluster

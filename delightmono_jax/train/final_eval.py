@@ -1,7 +1,5 @@
 """The end of a training run: the test split scored under the config's protocol, printed and saved."""
-import argparse
-
-from delightmono_jax.eval import evaluate_cli, protocols
+from delightmono_jax.eval import evaluate_cli
 from delightmono_jax.eval.inference import make_pose_predictor, make_predictor
 from delightmono_jax.train import data_setup
 from delightmono_jax.train.state import merge_variables
@@ -16,16 +14,12 @@ def evaluate_test_split(result, data_arg: str | None = None) -> dict | None:
     print(f"no test split with ground truth in {path}: skipping the test evaluation")
     return None
   (result.workdir / "eval").mkdir(exist_ok=True)
-  parser = argparse.ArgumentParser()
-  evaluate_cli.add_arguments(parser)
-  args = parser.parse_args(["--checkpoint", str(result.workdir), "--data", path, "--split", "test",
-                            "--dataset", cfg.data.dataset, "--protocol", protocols.protocol_for(
-                                cfg.data.dataset, cfg.data.protocol).name,
-                            "--batch-size", str(cfg.train.batch_size), "--out", str(result.workdir / "eval" / "test")])
   variables = merge_variables(result.state.params, result.state.batch_stats)
   predictor = make_predictor(cfg, variables, "train state")
   # a pose net that was never trained (train.pose_source=ground_truth) is not scored
   pose_predictor = (make_pose_predictor(cfg, variables, "train state", check=False)
                     if cfg.train.pose_source == "network" else None)
   print(f"test split of {path}:")
-  return evaluate_cli.evaluate(args, cfg, predictor, pose_predictor)
+  return evaluate_cli.evaluate_model(cfg, predictor, pose_predictor, data=path, split="test", dataset=cfg.data.dataset,
+                                     batch_size=cfg.train.batch_size, out=str(result.workdir / "eval" / "test"),
+                                     checkpoint=str(result.workdir))

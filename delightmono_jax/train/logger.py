@@ -1,15 +1,39 @@
 """Metrics logging on process 0: JSON lines (one object per logged step), TensorBoard events, a progress line.
 
-The step rate and the ETA count from the end of the run's first step, which includes compiling the step."""
+A logged training scalar (``loss``, ``loss/*``, ...) is the mean over the logging window: the finite steps since
+the previous row (``train.log_every`` steps, fewer at a resume or the run's end); ``log_window`` says how many. A
+validation row holds the validation's own values. The step rate and the ETA count from the end of the run's first
+step, which includes compiling the step."""
 import json
 import pathlib
-import sys
 import time
 
 import jax
 import numpy as np
 
-from delightmono_jax.durations import eta_text
+from delightmono_jax.progress import Progress
+
+
+class MetricWindow:
+  """Sums of the steps' scalar metrics since the last ``means()``."""
+
+  def __init__(self):
+    self._sums, self._count = {}, 0
+
+  def add(self, metrics: dict) -> None:
+    for key, value in metrics.items():
+      if not key.startswith("finite"):
+        self._sums[key] = self._sums.get(key, 0.0) + float(value)
+    self._count += 1
+
+  def means(self) -> dict:
+    """-> {name: mean over the window, "log_window": its number of steps} and a new window; {} if it is empty."""
+    if not self._count:
+      return {}
+    means = {key: total / self._count for key, total in self._sums.items()}
+    means["log_window"] = self._count
+    self._sums, self._count = {}, 0
+    return means
 
 
 class Logger:
@@ -17,10 +41,8 @@ class Logger:
   def __init__(self, workdir, total_steps: int, stream=None):
     self.enabled = jax.process_index() == 0
     self.total_steps = total_steps
-    self._stream = stream or sys.stderr
     self._started = time.perf_counter()
-    self._start = None          # (time, step) at the end of the first step
-    self._line_open = False
+    self._bar = Progress("train", total_steps, "steps", stream, self.enabled)
     if not self.enabled:
       return
     workdir = pathlib.Path(workdir)
@@ -37,6 +59,19 @@ class Logger:
     for key, value in clean.items():
       self._tb.add_scalar(key, value, step)
 
+  def hyperparameters(self, config: dict) -> None:
+    """The config as TensorBoard hyperparameters (``section.name``, tuples as text) and as a text panel."""
+    if not self.enabled:
+      return
+    from tensorboardX.summary import hparams
+    flat = {f"{section}.{name}": value if isinstance(value, (bool, int, float, str)) else json.dumps(value)
+            for section, values in config.items() if isinstance(values, dict) for name, value in values.items()}
+    flat.update({k: v for k, v in config.items() if isinstance(v, (bool, int, float, str))})
+    for summary in hparams(flat, {"val/abs_rel": None, "val/loss": None, "loss": None}):
+      self._tb.file_writer.add_summary(summary)
+    self._tb.add_text("config", "```\n" + json.dumps(config, indent=2) + "\n```", 0)
+    self._tb.flush()
+
   def images(self, step: int, images: dict) -> None:
     """``images``: name -> ``[H, W, C]`` float in [0, 1]."""
     if not self.enabled:
@@ -46,31 +81,17 @@ class Logger:
     self._tb.flush()
 
   def first_step_done(self, step: int) -> None:
-    self._start = (time.perf_counter(), step)
-    self.message(f"step {step} done in {self._start[0] - self._started:.1f} s (compiling included)")
+    now = self._bar.start(step)
+    self.message(f"step {step} done in {now - self._started:.1f} s (compiling included)")
 
   def progress(self, step: int, loss: float, epoch: int) -> None:
-    if not self.enabled:
-      return
-    rate = float("nan")
-    if self._start is not None and step > self._start[1]:
-      rate = (step - self._start[1]) / max(time.perf_counter() - self._start[0], 1e-9)
-    eta = (self.total_steps - step) / rate if rate > 0 else float("nan")
-    rate_text = f"{rate:.2f}" if np.isfinite(rate) else "-"
-    self._stream.write(f"\rstep {step}/{self.total_steps} epoch {epoch} | {rate_text} steps/s | ETA {eta_text(eta)} | "
-                       f"loss {loss:.4f}   ")
-    self._stream.flush()
-    self._line_open = True
+    self._bar.update(step, f"epoch {epoch}, loss {loss:.4f}")
 
   def message(self, text: str) -> None:
-    if self.enabled:
-      self._stream.write(("\n" if self._line_open else "") + text + "\n")
-      self._stream.flush()
-      self._line_open = False
+    self._bar.message(text)
 
   def close(self) -> None:
+    self._bar.close()
     if self.enabled:
-      if self._line_open:
-        self._stream.write("\n")
       self._jsonl.close()
       self._tb.close()

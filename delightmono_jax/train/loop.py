@@ -12,10 +12,10 @@ from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.data import pipeline
 from delightmono_jax.errors import TrainingFailed
-from delightmono_jax.train import data_setup, loss_terms, run_dir, sharding
+from delightmono_jax.train import data_setup, loss_terms, run_dir, run_info, sharding
 from delightmono_jax.train import forward as forward_lib
 from delightmono_jax.train.checkpoint import Checkpoints
-from delightmono_jax.train.logger import Logger
+from delightmono_jax.train.logger import Logger, MetricWindow
 from delightmono_jax.train.optimizer import learning_rate_schedule, make_optimizer
 from delightmono_jax.train.state import create_train_state, merge_variables
 from delightmono_jax.train.step import make_train_step
@@ -190,18 +190,21 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
     run_dir.truncate_metrics(workdir, start)
     # written only once a resume has passed the model-fingerprint check, so it always describes the checkpoints
     (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
+    run_info.write(workdir, start)
 
   step_fn = make_train_step(networks, cfg, tx, mesh)
   eval_terms = make_eval_terms(networks, cfg)
   apply = inference_fn(networks, cfg.model, cfg.loss.center_range)
   schedule = learning_rate_schedule(cfg.optim, steps_per_epoch)
   logger = Logger(workdir, total_steps)
+  logger.hyperparameters(config_lib.to_dict(cfg))
   logger.message(f"training {cfg.name}: {len(train_ds)} samples, {steps_per_epoch} steps/epoch, steps {start}->"
                  f"{total_steps}, {mesh.devices.size} device(s), data {path}; protocol {cfg.data.protocol}, depth "
                  f"range {cfg.model.min_depth:g}-{cfg.model.max_depth:g}, init "
                  f"{cfg.train.init_weights or 'random'}; config {workdir / 'config.json'}")
   logger.message("compiling the train step (the first step includes it)")
   history, validations = [], []
+  window = MetricWindow()
   save_every = cfg.train.checkpoint_every or steps_per_epoch
   try:
     for step in range(start, total_steps):
@@ -211,9 +214,12 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
       if step == start:
         logger.first_step_done(done)
       epoch = done // steps_per_epoch
-      finite = bool(jax.device_get(metrics["finite"]))
+      host = jax.device_get(metrics)   # the step has ended anyway: its finiteness decides what happens next
+      finite = bool(host["finite"])
+      if finite:
+        window.add(host)
       if not finite:
-        failed = _first_nonfinite(jax.device_get(metrics))
+        failed = _first_nonfinite(host)
         if not cfg.optim.skip_nonfinite:
           checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
           checkpoints.wait()
@@ -223,7 +229,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         skipped += 1
         logger.message(f"step {done}: skipped, non-finite {', '.join(failed)} ({skipped} skipped so far)")
       if done % cfg.train.log_every == 0 or done == total_steps:
-        values = {k: float(v) for k, v in jax.device_get(metrics).items() if not k.startswith("finite")}
+        values = window.means() or {k: float(v) for k, v in host.items() if not k.startswith("finite")}
         values["learning_rate"] = float(schedule(step))
         values["skipped_steps"] = skipped
         history.append({"step": done, **values})

@@ -1,6 +1,7 @@
 """Reading torch-named state dicts from disk: .npz, .safetensors, and .pth/.pt if torch is installed."""
 import pathlib
 import pickle
+from typing import Mapping
 
 import numpy as np
 
@@ -57,3 +58,17 @@ def find_weights_file(directory, stem: str) -> pathlib.Path:
     if (folder / f"{stem}{suffix}").is_file():
       return folder / f"{stem}{suffix}"
   raise FileNotFoundError(f"{str(folder)!r} has no {stem}{{{','.join(SUFFIXES)}}}")
+
+
+def save_torch_state_dict(path, state_dict: Mapping) -> None:
+  """``{name: numpy array or int/float/bool}`` -> a torch file that ``torch.load(weights_only=True)`` reads (arrays as
+  tensors, other values as they are, as Monodepth2 saves its metadata); written whole or not at all."""
+  try:
+    import torch
+  except ImportError:
+    raise ValueError(f"writing {str(path)!r} (a torch file) needs torch installed (pip install torch)") from None
+  file = pathlib.Path(path)
+  partial = file.with_name(file.name + ".partial")
+  torch.save({k: torch.from_numpy(np.ascontiguousarray(v)) if isinstance(v, np.ndarray) else v
+              for k, v in state_dict.items()}, partial)
+  partial.replace(file)

@@ -10,8 +10,6 @@ import io
 import json
 import pathlib
 import shutil
-import sys
-import time
 import zipfile
 
 import cv2
@@ -19,6 +17,7 @@ import numpy as np
 
 import delightmono_jax
 from delightmono_jax.data import image_io
+from delightmono_jax.progress import Progress
 from delightmono_jax.data.synthetic import camera, geometry, lighting, presets, render, sequence
 
 RENDERER_VERSION = "2"
@@ -88,14 +87,6 @@ def _remove_previous(out_dir: pathlib.Path) -> None:
       path.unlink()
 
 
-def _print_progress(done: int, total: int, started: float) -> None:
-  rate = done / max(time.time() - started, 1e-9)
-  sys.stderr.write(f"\rsynth: {done}/{total} frames ({rate:.1f} frames/s)")
-  if done == total:
-    sys.stderr.write("\n")
-  sys.stderr.flush()
-
-
 def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrite: bool = False,
                    progress=None, reuse: bool = True, split_margin: int = 1, **overrides) -> pathlib.Path:
   """Renders ``preset`` (with ``overrides``, any presets.Preset field) into ``out_dir``; returns its path.
@@ -131,7 +122,8 @@ def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrit
 
   splits = split_of_sequences(config.sequences)
   total = config.sequences * config.frames
-  started, done = time.time(), 0
+  done = 0
+  bar = Progress("synth", total, "frames", enabled=progress is True)
   hashes, records, lines = {}, [], {name: [] for name in SPLITS}
   brightness = []
 
@@ -166,7 +158,7 @@ def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrit
           hashes.update(pending.pop(0).result())
         done += 1
         if progress is True:
-          _print_progress(done, total, started)
+          bar.update(done, name)
         elif progress:
           progress(done, total)
       lines[splits[index]] += [f"{name}\t{f}\tl" for f in range(split_margin, config.frames - split_margin)]
@@ -179,6 +171,7 @@ def render_dataset(out_dir, preset: str = "laparoscopy", seed: int = 0, overwrit
                                          "".join(line + "\n" for line in lines[split]).encode()}))
     for future in pending:
       hashes.update(future.result())
+  bar.close()
 
   quartiles = np.percentile(np.concatenate(brightness), [25, 50, 75]) / 255.0
   manifest = {
