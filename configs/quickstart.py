@@ -6,9 +6,9 @@ from delightmono_jax import config
 
 
 def get_config() -> config.Config:
-  cfg = config.Config(name="quickstart")
+  cfg = config.from_file("delightmono_r18")
   return dataclasses.replace(
-      cfg,
+      cfg, name="quickstart",
       data=dataclasses.replace(cfg.data, height=128, width=160),
       train=dataclasses.replace(cfg.train, batch_size=4, epochs=1, max_steps=60, log_every=5, image_every=30,
                                 checkpoint_every=30))

@@ -124,6 +124,12 @@ SECTIONS = (Config, ModelConfig, LossConfig, OptimConfig, DataConfig, TrainConfi
 def load_config(path: str, overrides=()) -> Config:
   """Imports ``get_config()`` from a config file (or the shipped config named ``path``), applies ``key=value``
   overrides, validates and resolves."""
+  return resolve(apply_overrides(from_file(path), overrides))
+
+
+def from_file(path: str) -> Config:
+  """``get_config()`` of a config file or of the shipped config named ``path``, as it returns it (no overrides, not
+  resolved): what a config that builds on another starts from, e.g. ``config.from_file("delightmono_r18")``."""
   file = config_files.find(path)
   spec = importlib.util.spec_from_file_location(f"delightmono_config_{file.stem}", file)
   module = importlib.util.module_from_spec(spec)
@@ -140,7 +146,7 @@ def load_config(path: str, overrides=()) -> Config:
     raise UserError(f"config file {path!r}: {_explain_config_error(error)}") from error
   if not isinstance(cfg, Config):
     raise UserError(f"config file {path!r}: get_config() returned a {type(cfg).__name__}, expected a config.Config")
-  return resolve(apply_overrides(cfg, overrides))
+  return cfg
 
 
 def _explain_config_error(error: Exception) -> str:

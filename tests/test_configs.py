@@ -37,6 +37,17 @@ def test_ablations_differ_from_the_full_model_only_in_their_switch():
         {k: v for k, v in full.items() if k not in ("loss", "name")}
 
 
+def test_the_paper_s_file_states_the_defaults_and_the_others_start_from_it():
+  """delightmono_r18.py spells out the paper's values; they are the defaults of config.py, so that results recorded
+  with either are the same experiment. Every other shipped config is built on it (config.from_file)."""
+  assert config_lib.from_file("delightmono_r18") == config_lib.Config(name="delightmono_r18")
+  for path in CONFIGS.glob("*.py"):
+    if path.stem not in ("__init__", "delightmono_r18"):
+      assert 'config.from_file("delightmono_r18")' in path.read_text(), path.name
+  unresolved = config_lib.from_file("quickstart")
+  assert unresolved.model.max_depth == 0.0 and config_lib.load_config("quickstart").model.max_depth == 100.0
+
+
 def test_paper_defaults():
   cfg = config_lib.load_config(str(CONFIGS / "delightmono_r18.py"))
   assert (cfg.optim.learning_rate, cfg.optim.b1, cfg.optim.b2, cfg.optim.decay_factor) == (1e-4, 0.9, 0.99, 0.3)

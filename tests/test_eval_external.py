@@ -208,6 +208,8 @@ def test_the_command_line_refuses_what_it_cannot_score(tmp_path, root, scored):
       evaluate_cli.run(parse("--pred-disps", path, "--data", root, "--dataset", "synthetic", *flags))
   with pytest.raises(ValueError, match="nothing to score: give --checkpoint"):
     evaluate_cli.run(parse("--data", root))
+  with pytest.raises(ValueError, match="--pred-kind depth: says what --pred-disps holds, but no --pred-disps"):
+    evaluate_cli.run(parse("--data", root, "--checkpoint", "ckpt", "--pred-kind", "depth"))
   with pytest.raises(SystemExit):
     parse("--pred-disps", path, "--data", root, "--pred-kind", "inverse")
   with pytest.raises(ValueError, match=r"--pred-kind 'inverse'"):

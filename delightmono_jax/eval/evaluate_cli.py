@@ -41,8 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--pred-disps", metavar="FILE.npy|DIR",
                       help="score saved predictions instead of a checkpoint: FILE.npy [N, h, w(, 1)] in split order, "
                            "or DIR of one .npy per frame whose sorted names follow the split order")
-  parser.add_argument("--pred-kind", choices=PRED_KINDS, default="disp",
-                      help="what --pred-disps holds: disparities of any scale (as Monodepth2 saves them) or depths")
+  parser.add_argument("--pred-kind", choices=PRED_KINDS,
+                      help="what --pred-disps holds: disparities of any scale (default, as Monodepth2 saves them) or "
+                           "depths")
   parser.add_argument("--flip-tta", action="store_true",
                       help="Monodepth2's post-processing: the disparity combined with that of the flipped image")
   parser.add_argument("--data", required=True, help="dataset root (folder: the frames, with depth/NAME.npy|.png)")
@@ -302,8 +303,10 @@ def run(args) -> int:
     if model_flags:
       raise ValueError(f"--pred-disps scores the saved predictions alone; {', '.join(model_flags)} would score a "
                        "model: give one or the other")
-    evaluate_predictions(args.pred_disps, pred_kind=args.pred_kind, **common_options(args))
+    evaluate_predictions(args.pred_disps, pred_kind=args.pred_kind or "disp", **common_options(args))
     return 0
+  if args.pred_kind:
+    raise ValueError(f"--pred-kind {args.pred_kind}: says what --pred-disps holds, but no --pred-disps was given")
   if not args.checkpoint:
     raise ValueError("nothing to score: give --checkpoint (a model) or --pred-disps (saved predictions)")
   cfg, predictor, pose_predictor = inference.load_predictors(args.checkpoint, flip_tta=args.flip_tta)
