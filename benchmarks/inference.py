@@ -84,7 +84,7 @@ def main():
                                                                          width=args.width)))
   networks = models.build_networks(cfg.model)
   variables = jax.device_put(models.init_variables(networks, jax.random.key(0), args.height, args.width))
-  applies = {name: inference.inference_fn(networks, cfg.model, cfg.loss.center_range, outputs)
+  applies = {name: inference.inference_fn(networks, cfg.model, outputs)
              for name, outputs in VARIANTS.items()}
   print(f"jax {jax.__version__}, backend {jax.default_backend()}, {jax.device_count()} device(s), "
         f"{os.cpu_count()} CPU(s); model {cfg.name} at {args.height}x{args.width}")

@@ -32,6 +32,11 @@ class ModelConfig:
   reflectance_channels: int = 64      # RetinexNet's decomposition net width
   reflectance_layers: int = 5
   dtype: str = "float32"              # compute dtype; "bfloat16" keeps f32 params and BatchNorm statistics
+  # what the illumination net's outputs mean (docs/open_choices.md): where its light centre may lie,
+  # centre = sigmoid * range - (range - 1) / 2 in frame fractions (1: inside the frame), and the length that
+  # light-field distances are measured in: the frame's width, height or diagonal
+  center_range: float = 1.0
+  light_units: str = "width"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +58,12 @@ class LossConfig:
   automask: bool = True
   beta: float = 0.2                   # attenuation exp(-beta * D / mean(D))
   attenuation_sign: float = -1.0      # -1: farther is darker (physical); +1: the paper's Eq. (rec) as printed
-  center_range: float = 1.0           # light centre = (sigmoid * range - (range - 1) / 2) in normalised units
+  attenuation_depth: str = "mean_normalised"   # D / mean(D) per image (scale invariant), or "raw": D itself
+  reconstruction_scales: str = "finest"        # the depth of L_rec: the finest scale's, or "all" (averaged over
+                                               # every scale's upsampled depth); the degraded image: the finest
+  degradation_form: str = "one_sided"          # |stopgrad(s(I_t)) - s(I_dg)|, or "two_sided" (no stop-gradient)
+  degradation_scales: str = "all"              # L_dg over every scale's sigmoid disparity, or "finest"
+  ratio_image: str = "mean"                    # the grey image of L_ratio: "mean" of RGB, "luma" (Rec. 601), "max"
   ratio_hi: float = 95.0
   ratio_lo: float = 20.0
   ratio_eps: float = 1e-3
@@ -214,6 +224,11 @@ def to_dict(cfg) -> dict:
 
 
 def from_dict(data: dict) -> Config:
+  """A config dict (``to_dict``'s, also of earlier versions: ``loss.center_range`` moved to the model) -> Config."""
+  data = {section: dict(values) if isinstance(values, dict) else values for section, values in data.items()}
+  if "center_range" in data.get("loss", {}):
+    data.setdefault("model", {})["center_range"] = data["loss"].pop("center_range")
+
   def build(cls, values):
     kwargs = {}
     for f in dataclasses.fields(cls):
@@ -229,10 +244,17 @@ def from_dict(data: dict) -> Config:
   return build(Config, data)
 
 
+# model fields added after checkpoints were written, with the behaviour those checkpoints had: at that value a field
+# is left out of the fingerprint, so that the earlier checkpoints still resume
+_LATER_MODEL_FIELDS = {"center_range": 1.0, "light_units": "width"}
+
+
 def model_fingerprint(cfg: Config) -> str:
   """A hash of everything that changes the shapes or meaning of the saved variables (of the resolved config, so
   that a default and the value it resolves to are the same model)."""
-  text = json.dumps(dataclasses.asdict(resolve(cfg).model), sort_keys=True)
+  model = dataclasses.asdict(resolve(cfg).model)
+  model = {k: v for k, v in model.items() if _LATER_MODEL_FIELDS.get(k, object()) != v}
+  text = json.dumps(model, sort_keys=True)
   return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -272,11 +294,17 @@ def _rules() -> dict:
       "model.max_depth": (lambda v: v >= 0, "0 (the protocol's) or > model.min_depth"),
       "model.reflectance_channels": _at_least(1), "model.reflectance_layers": _at_least(1),
       "model.dtype": _one_of(tuple(DTYPES)),
+      "model.center_range": _at_least(1.0),
+      "model.light_units": _one_of(("width", "height", "diagonal")),
       **weights,
       "loss.ssim_weight": _between(0.0, 1.0),
       "loss.beta": _at_least(0.0),
       "loss.attenuation_sign": _one_of((-1.0, 1.0)),
-      "loss.center_range": _at_least(1.0),
+      "loss.attenuation_depth": _one_of(("mean_normalised", "raw")),
+      "loss.reconstruction_scales": _one_of(("finest", "all")),
+      "loss.degradation_form": _one_of(("one_sided", "two_sided")),
+      "loss.degradation_scales": _one_of(("all", "finest")),
+      "loss.ratio_image": _one_of(("mean", "luma", "max")),
       "loss.ratio_hi": _between(0.0, 100.0), "loss.ratio_lo": _between(0.0, 100.0),
       "loss.ratio_eps": (lambda v: v > 0, "> 0"),
       "loss.saturation_threshold": (lambda v: 0 < v <= 1, "in (0, 1]"),

@@ -32,7 +32,7 @@ def tiny():
 def scored(root, tiny):
   """The model's report from evaluate_model and the disparities it scored [FRAMES, h, w, 1], in split order."""
   cfg, networks, variables = tiny
-  apply = inference.inference_fn(networks, cfg.model, cfg.loss.center_range)
+  apply = inference.inference_fn(networks, cfg.model)
   seen = []
 
   def recording(images):

@@ -101,8 +101,8 @@ def _images(seed=0, batch=3):
 def test_inference_with_flip_tta_is_monodepth2s_combination_of_two_forwards():
   cfg, networks, variables = train_fixtures.tiny_setup()
   images = _images()
-  plain = inference.inference_fn(networks, cfg.model, cfg.loss.center_range)
-  tta = jax.device_get(inference.inference_fn(networks, cfg.model, cfg.loss.center_range, flip_tta=True)(variables,
+  plain = inference.inference_fn(networks, cfg.model)
+  tta = jax.device_get(inference.inference_fn(networks, cfg.model, flip_tta=True)(variables,
                                                                                                           images))
   direct = jax.device_get(plain(variables, images))
   flipped = jax.device_get(plain(variables, images[:, :, ::-1]))

@@ -22,7 +22,7 @@ PoseFn = Callable[[np.ndarray], np.ndarray]
 OUTPUTS = ("depth", "reflectance", "illumination")   # each runs its own network
 
 
-def inference_fn(networks, model_cfg, center_range: float = 1.0, outputs=OUTPUTS, flip_tta: bool = False):
+def inference_fn(networks, model_cfg, outputs=OUTPUTS, flip_tta: bool = False):
   """-> jitted ``f(variables, images)`` computing ``outputs`` (a subset of ``OUTPUTS``) and nothing else.
 
   ``flip_tta``: the disparity is Monodepth2's post-processing (:mod:`delightmono_jax.ops.flip_tta`) of the
@@ -58,8 +58,9 @@ def inference_fn(networks, model_cfg, center_range: float = 1.0, outputs=OUTPUTS
       result["reflectance"] = networks.reflectance.apply(variables["reflectance"], images, train=False)
     if "illumination" in outputs:
       raw = networks.illumination.apply(variables["illumination"], images, train=False)
-      theta, center = illumination.light_params(raw, center_range)
-      result["light"] = illumination.light_field(theta, center, images.shape[1], images.shape[2])
+      theta, center = illumination.light_params(raw, model_cfg.center_range)
+      result["light"] = illumination.light_field(theta, center, images.shape[1], images.shape[2],
+                                                 model_cfg.light_units)
     return result
 
   return apply
@@ -106,7 +107,7 @@ def make_predictor(cfg, variables, source: str = "variables", outputs=OUTPUTS, f
   cfg = config_lib.resolve(cfg)
   networks = models.build_networks(cfg.model)
   check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
-  apply = inference_fn(networks, cfg.model, cfg.loss.center_range, outputs, flip_tta)
+  apply = inference_fn(networks, cfg.model, outputs, flip_tta)
   device_variables = jax.device_put(variables)
 
   def predict(images):

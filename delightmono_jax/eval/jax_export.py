@@ -30,7 +30,7 @@ def depth_function(cfg, variables):
   """-> (``f(weights, frames) -> depth [n, H, W]``, the weights as a flat list)."""
   networks = models.build_networks(cfg.model)
   inference.check_variables(networks, variables, cfg.data.height, cfg.data.width)
-  apply = inference.inference_fn(networks, cfg.model, cfg.loss.center_range, outputs=("depth",))
+  apply = inference.inference_fn(networks, cfg.model, outputs=("depth",))
   leaves, treedef = jax.tree_util.tree_flatten(variables["depth"])
 
   def depth(weights, frames):

@@ -77,6 +77,7 @@ def forward(networks, cfg, variables: dict, batch: dict, train: bool) -> tuple[d
     outputs["reflectance"] = jnp.stack(reflectances)
   if need_light:
     raw, stats["illumination"] = _apply(networks.illumination, variables["illumination"], frames_aug[:, 0], train)
-    theta, center = illumination.light_params(raw, cfg.loss.center_range)
-    outputs.update(light=illumination.light_field(theta, center, height, width), theta=theta, center=center)
+    theta, center = illumination.light_params(raw, cfg.model.center_range)
+    outputs.update(light=illumination.light_field(theta, center, height, width, cfg.model.light_units), theta=theta,
+                   center=center)
   return outputs, {k: v for k, v in stats.items() if v is not None}

@@ -194,7 +194,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
 
   step_fn = make_train_step(networks, cfg, tx, mesh)
   eval_terms = make_eval_terms(networks, cfg)
-  apply = inference_fn(networks, cfg.model, cfg.loss.center_range)
+  apply = inference_fn(networks, cfg.model)
   schedule = learning_rate_schedule(cfg.optim, steps_per_epoch)
   logger = Logger(workdir, total_steps)
   logger.hyperparameters(config_lib.to_dict(cfg))

@@ -8,7 +8,8 @@ sum gives every parameter group exactly the gradient of its own terms (docs/loss
   reflectance: L_rec                              illumination: L_rec + L_ratio
 
 Stop-gradients that are part of a term's definition are always applied: the degraded image carries no gradient
-into ``L`` or ``D``, and the clean disparity is the target of ``L_dg``.
+into ``L`` or ``D``, and the clean disparity is the target of ``L_dg`` (unless ``loss.degradation_form`` is
+"two_sided"). The open choices of docs/open_choices.md are ``LossConfig`` fields, today's behaviour the default.
 
 No term reads a pixel outside the field of view (``batch['fov_mask']``, all ones where the data has none): means,
 percentiles and depth normalisations run over its pixels (``ops.masks``), a photometric error counts where its SSIM
@@ -121,12 +122,11 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   if "reflectance" in outputs and loss_cfg.use_pe_reflectance:
     refl = stop(outputs["reflectance"])
     refl_target, refl_sources = refl[0], refl[1:]
-  pe_image, pe_refl, smooth = [], [], []
+  pe_image, pe_refl, smooth, depths = [], [], [], []
   for i, s in enumerate(scales):
     disp = outputs["disps"][s]
     _, depth = metrics.disp_to_depth(_upsample(disp, height, width), model_cfg.min_depth, model_cfg.max_depth)
-    if i == 0:
-      depth0 = depth  # the full-resolution depth of the finest scale: the IRD model's D
+    depths.append(depth)   # full resolution; the finest scale's is the IRD model's D
     if loss_cfg.use_pe_image:
       pe_image.append(_min_reprojection_loss(sources, target, depth, transforms, K, loss_cfg.automask,
                                              loss_cfg.ssim_weight, rngs[2 * i], valid))
@@ -141,19 +141,26 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
     if values:
       terms[name] = sum(values) / len(values)
   sign, beta = loss_cfg.attenuation_sign, loss_cfg.beta
+  normalise = loss_cfg.attenuation_depth == "mean_normalised"
   if loss_cfg.use_reconstruction:
-    recon = illumination.ird_compose(outputs["reflectance"][0], outputs["light"], stop(depth0), beta, sign, fov)
-    terms["reconstruction"] = masks.masked_mean(losses.photometric_error(recon, target, loss_cfg.ssim_weight),
-                                                masks.inside_windows(valid[0]))
+    recon_depths = depths if loss_cfg.reconstruction_scales == "all" else depths[:1]
+    terms["reconstruction"] = sum(
+        masks.masked_mean(losses.photometric_error(
+            illumination.ird_compose(outputs["reflectance"][0], outputs["light"], stop(d), beta, sign, fov, normalise),
+            target, loss_cfg.ssim_weight), masks.inside_windows(valid[0])) for d in recon_depths
+    ) / len(recon_depths)
   if loss_cfg.use_ratio:
-    ratio = (loss_cfg.ratio_hi, loss_cfg.ratio_lo, loss_cfg.ratio_eps, fov)
-    terms["ratio"] = jnp.mean(jnp.abs(illumination.percentile_ratio(target, *ratio)
-                                      - illumination.percentile_ratio(outputs["light"], *ratio)))
+    ratio = dict(hi=loss_cfg.ratio_hi, lo=loss_cfg.ratio_lo, eps=loss_cfg.ratio_eps, mask=fov,
+                 grey=loss_cfg.ratio_image)
+    terms["ratio"] = jnp.mean(jnp.abs(illumination.percentile_ratio(target, **ratio)
+                                      - illumination.percentile_ratio(outputs["light"], **ratio)))
   if loss_cfg.use_degradation:
+    clean = jax.lax.stop_gradient if loss_cfg.degradation_form == "one_sided" else (lambda x: x)
+    dg_scales = scales if loss_cfg.degradation_scales == "all" else scales[:1]
     terms["degradation"] = sum(
-        masks.masked_mean(jnp.abs(jax.lax.stop_gradient(outputs["disps"][s]) - disps_degraded[s]),
-                          masks.shrink(fov, 2**s)) for s in scales
-    ) / len(scales)
+        masks.masked_mean(jnp.abs(clean(outputs["disps"][s]) - disps_degraded[s]), masks.shrink(fov, 2**s))
+        for s in dg_scales
+    ) / len(dg_scales)
   return terms
 
 
@@ -164,5 +171,5 @@ def degraded_input(outputs: dict, batch: dict, cfg) -> jax.Array:
   _, depth0 = metrics.disp_to_depth(_upsample(outputs["disps"][cfg.model.scales[0]], height, width),
                                     cfg.model.min_depth, cfg.model.max_depth)
   degraded = illumination.degrade(frames_aug[:, 0], outputs["light"], depth0, cfg.loss.beta, cfg.loss.attenuation_sign,
-                                  field_of_view(batch))
+                                  field_of_view(batch), cfg.loss.attenuation_depth == "mean_normalised")
   return jax.lax.stop_gradient(degraded)

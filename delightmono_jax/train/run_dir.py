@@ -70,7 +70,7 @@ def setting_changes(workdir: pathlib.Path, cfg) -> tuple[list[str], list[str]]:
   if not recorded.is_file():
     return [], []
   try:
-    old = _flatten(json.loads(recorded.read_text()))
+    old = _flatten(config_lib.to_dict(config_lib.from_dict(json.loads(recorded.read_text()))))
   except ValueError as error:
     raise UserError(f"{recorded} is not valid JSON ({error}); restore it or use a new --workdir") from error
   new = _flatten(config_lib.to_dict(cfg))

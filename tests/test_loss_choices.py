@@ -1,0 +1,108 @@
+"""The choices the paper leaves open (docs/open_choices.md), each a config field: every alternative reaches its
+term as defined, and the defaults are the behaviour earlier checkpoints were trained and fingerprinted with."""
+import dataclasses
+import hashlib
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from delightmono_jax import config as config_lib
+from delightmono_jax.eval import inference
+from delightmono_jax.ops import illumination, losses, masks, metrics
+from delightmono_jax.train import loss_terms
+from tests import train_fixtures
+from tests.test_train_fov_mask import SCALES, _cfg, _content, _terms
+
+B, H, W = 2, 24, 32
+
+
+def _with_finest(outputs, scale):
+  """``outputs`` whose finest disparity is scale ``scale``'s, upsampled as the terms upsample it."""
+  disps = dict(outputs["disps"])
+  disps[0] = np.asarray(jax.image.resize(jnp.asarray(disps[scale]), (B, H, W, 1), "linear", antialias=False))
+  return {**outputs, "disps": disps}
+
+
+def test_reconstruction_over_all_scales_is_the_mean_of_each_scale_s_reconstruction():
+  batch, outputs, degraded = _content()
+  finest = [_terms(_with_finest(outputs, s), batch, _cfg(), degraded)["reconstruction"] for s in SCALES]
+  assert len(set(np.round(finest, 6))) == len(SCALES)     # the scales' depths differ, and so do their terms
+  every = _terms(outputs, batch, _cfg(reconstruction_scales="all"), degraded)["reconstruction"]
+  np.testing.assert_allclose(every, np.mean(finest), rtol=1e-5)
+
+
+def test_degradation_scales_and_form():
+  batch, outputs, degraded = _content()
+  per_scale = [np.abs(outputs["disps"][s] - degraded[s]).mean() for s in SCALES]
+  np.testing.assert_allclose(_terms(outputs, batch, _cfg(), degraded)["degradation"], np.mean(per_scale), rtol=1e-5)
+  np.testing.assert_allclose(_terms(outputs, batch, _cfg(degradation_scales="finest"), degraded)["degradation"],
+                             per_scale[0], rtol=1e-5)
+
+  def clean_gradient(form):
+    cfg = _cfg(degradation_form=form, use_pe_image=False, use_pe_reflectance=False, use_smoothness=False,
+               use_reconstruction=False, use_ratio=False)
+    def loss(clean):
+      terms = loss_terms.compute_terms({**jax.tree.map(jnp.asarray, outputs), "disps": clean},
+                                       jax.tree.map(jnp.asarray, batch), cfg, jax.random.PRNGKey(0), True,
+                                       jax.tree.map(jnp.asarray, degraded))
+      return terms["degradation"]
+    return jax.grad(loss)(jax.tree.map(jnp.asarray, outputs["disps"]))
+
+  one, two = clean_gradient("one_sided"), clean_gradient("two_sided")
+  assert all(float(jnp.abs(g).max()) == 0.0 for g in one.values())   # the clean disparity is only the target
+  assert all(float(jnp.abs(g).max()) > 0.0 for g in two.values())
+
+
+def test_raw_attenuation_and_the_ratio_s_grey_image_reach_their_terms():
+  batch, outputs, degraded = _content()
+  target = jnp.asarray(batch["images"][:, 0])
+  _, depth0 = metrics.disp_to_depth(jnp.asarray(outputs["disps"][0]), 0.1, 100.0)
+  ones = jnp.ones((B, H, W, 1))
+  recon = illumination.ird_compose(jnp.asarray(outputs["reflectance"][0]), jnp.asarray(outputs["light"]), depth0, 0.2,
+                                   -1.0, ones, normalise=False)
+  expected = masks.masked_mean(losses.photometric_error(recon, target, 0.85), masks.inside_windows(ones))
+  raw = _terms(outputs, batch, _cfg(attenuation_depth="raw"), degraded)["reconstruction"]
+  np.testing.assert_allclose(raw, float(expected), rtol=1e-5)
+  assert abs(raw - _terms(outputs, batch, _cfg(), degraded)["reconstruction"]) > 1e-4
+  for grey in ("mean", "luma", "max"):
+    expected = jnp.mean(jnp.abs(illumination.percentile_ratio(target, mask=ones, grey=grey)
+                                - illumination.percentile_ratio(jnp.asarray(outputs["light"]), mask=ones)))
+    np.testing.assert_allclose(_terms(outputs, batch, _cfg(ratio_image=grey), degraded)["ratio"], float(expected),
+                               rtol=1e-5)
+
+
+def test_the_model_s_light_units_and_centre_range_reach_the_light_field():
+  cfg, networks, variables = train_fixtures.tiny_setup()
+  images = np.random.default_rng(0).uniform(size=(2, train_fixtures.H, train_fixtures.W, 3)).astype(np.float32)
+  raw = networks.illumination.apply(variables["illumination"], images, train=False)
+  for units, center_range in (("width", 1.0), ("diagonal", 1.0), ("height", 2.0)):
+    model = dataclasses.replace(cfg.model, light_units=units, center_range=center_range)
+    light = inference.inference_fn(networks, model, outputs=("illumination",))(variables, images)["light"]
+    theta, center = illumination.light_params(raw, center_range)
+    np.testing.assert_allclose(np.asarray(light), np.asarray(
+        illumination.light_field(theta, center, *images.shape[1:3], units)), rtol=1e-6)
+
+
+def test_the_defaults_keep_earlier_checkpoints_fingerprints_and_configs():
+  cfg = config_lib.Config()
+  earlier_model = {k: v for k, v in dataclasses.asdict(config_lib.resolve(cfg).model).items()
+                   if k not in ("center_range", "light_units")}   # the model section before these fields existed
+  earlier = hashlib.sha256(json.dumps(earlier_model, sort_keys=True).encode()).hexdigest()[:16]
+  assert config_lib.model_fingerprint(cfg) == earlier
+  for change in ({"light_units": "diagonal"}, {"center_range": 1.5}):
+    assert config_lib.model_fingerprint(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **change))) \
+        != earlier
+  old = config_lib.to_dict(cfg)   # an earlier config.json: center_range in the loss section
+  old["loss"]["center_range"] = old["model"].pop("center_range") + 1.0
+  assert config_lib.from_dict(old).model.center_range == 2.0
+
+
+@pytest.mark.parametrize("key, value", [("loss.degradation_form", "both"), ("loss.ratio_image", "hsv"),
+                                        ("model.light_units", "mm"), ("loss.attenuation_depth", "log"),
+                                        ("loss.reconstruction_scales", "coarsest"), ("loss.degradation_scales", "2")])
+def test_an_unknown_choice_is_refused_naming_the_field(key, value):
+  with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+    config_lib.load_config("tiny", [f"{key}={value}"])
