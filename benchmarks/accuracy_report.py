@@ -125,7 +125,7 @@ def qualitative_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path, fr
   workdirs = [runs_dir / f"{BASELINE}-seed0", runs_dir / f"{FULL}-seed0"]
   if not all((w / "checkpoints").is_dir() for w in workdirs):
     return False
-  (cfg_b, base), (cfg_f, full) = load_predictor(str(workdirs[0])), load_predictor(str(workdirs[1]))
+  (_, base), (cfg_f, full) = load_predictor(str(workdirs[0])), load_predictor(str(workdirs[1]))
   dataset = build_dataset("synthetic", data, "test", cfg_f.data.height, cfg_f.data.width, frame_offsets=(0,),
                           augment=False, ground_truth=True)
   rows = []
@@ -164,8 +164,9 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
   quartile_figure(rows, reference, folder / "quartiles.png")
   curve_figure(rows, reference, folder / "curves.png")
   text += ["![abs_rel per illumination quartile](quartiles.png)", "", "![validation curves](curves.png)", ""]
-  if runs_dir is not None and qualitative_figure(runs_dir / folder.name, reference["data"]["path"],
-                                                  folder / "qualitative.png"):
+  drawn = runs_dir is not None and qualitative_figure(runs_dir / folder.name, reference["data"]["path"],
+                                                      folder / "qualitative.png")
+  if drawn or (folder / "qualitative.png").is_file():   # one drawn when the seed-0 checkpoints were on disk is kept
     text += ["![test frames: input, gt depth, baseline, DeLightMono, R, L](qualitative.png)", ""]
   (folder / "tables.md").write_text("\n".join(text))
   return "\n".join(text)

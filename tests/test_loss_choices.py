@@ -19,6 +19,11 @@ from tests.test_train_fov_mask import SCALES, _cfg, _content, _terms
 B, H, W = 2, 24, 32
 
 
+def _only(term, **choices):
+  """The config with ``term`` the only enabled term (the others would cost time and change nothing here)."""
+  return _cfg(**{f"use_{t}": t == term for t in loss_terms.TERMS}, **choices)
+
+
 def _with_finest(outputs, scale):
   """``outputs`` whose finest disparity is scale ``scale``'s, upsampled as the terms upsample it."""
   disps = dict(outputs["disps"])
@@ -28,22 +33,23 @@ def _with_finest(outputs, scale):
 
 def test_reconstruction_over_all_scales_is_the_mean_of_each_scale_s_reconstruction():
   batch, outputs, degraded = _content()
-  finest = [_terms(_with_finest(outputs, s), batch, _cfg(), degraded)["reconstruction"] for s in SCALES]
+  finest = [_terms(_with_finest(outputs, s), batch, _only("reconstruction"), degraded)["reconstruction"]
+            for s in SCALES]
   assert len(set(np.round(finest, 6))) == len(SCALES)     # the scales' depths differ, and so do their terms
-  every = _terms(outputs, batch, _cfg(reconstruction_scales="all"), degraded)["reconstruction"]
+  every = _terms(outputs, batch, _only("reconstruction", reconstruction_scales="all"), degraded)["reconstruction"]
   np.testing.assert_allclose(every, np.mean(finest), rtol=1e-5)
 
 
 def test_degradation_scales_and_form():
   batch, outputs, degraded = _content()
   per_scale = [np.abs(outputs["disps"][s] - degraded[s]).mean() for s in SCALES]
-  np.testing.assert_allclose(_terms(outputs, batch, _cfg(), degraded)["degradation"], np.mean(per_scale), rtol=1e-5)
-  np.testing.assert_allclose(_terms(outputs, batch, _cfg(degradation_scales="finest"), degraded)["degradation"],
-                             per_scale[0], rtol=1e-5)
+  np.testing.assert_allclose(_terms(outputs, batch, _only("degradation"), degraded)["degradation"],
+                             np.mean(per_scale), rtol=1e-5)
+  np.testing.assert_allclose(_terms(outputs, batch, _only("degradation", degradation_scales="finest"),
+                                    degraded)["degradation"], per_scale[0], rtol=1e-5)
 
   def clean_gradient(form):
-    cfg = _cfg(degradation_form=form, use_pe_image=False, use_pe_reflectance=False, use_smoothness=False,
-               use_reconstruction=False, use_ratio=False)
+    cfg = _only("degradation", degradation_form=form)
     def loss(clean):
       terms = loss_terms.compute_terms({**jax.tree.map(jnp.asarray, outputs), "disps": clean},
                                        jax.tree.map(jnp.asarray, batch), cfg, jax.random.PRNGKey(0), True,
@@ -64,14 +70,14 @@ def test_raw_attenuation_and_the_ratio_s_grey_image_reach_their_terms():
   recon = illumination.ird_compose(jnp.asarray(outputs["reflectance"][0]), jnp.asarray(outputs["light"]), depth0, 0.2,
                                    -1.0, ones, normalise=False)
   expected = masks.masked_mean(losses.photometric_error(recon, target, 0.85), masks.inside_windows(ones))
-  raw = _terms(outputs, batch, _cfg(attenuation_depth="raw"), degraded)["reconstruction"]
+  raw = _terms(outputs, batch, _only("reconstruction", attenuation_depth="raw"), degraded)["reconstruction"]
   np.testing.assert_allclose(raw, float(expected), rtol=1e-5)
-  assert abs(raw - _terms(outputs, batch, _cfg(), degraded)["reconstruction"]) > 1e-4
+  assert abs(raw - _terms(outputs, batch, _only("reconstruction"), degraded)["reconstruction"]) > 1e-4
   for grey in ("mean", "luma", "max"):
     expected = jnp.mean(jnp.abs(illumination.percentile_ratio(target, mask=ones, grey=grey)
                                 - illumination.percentile_ratio(jnp.asarray(outputs["light"]), mask=ones)))
-    np.testing.assert_allclose(_terms(outputs, batch, _cfg(ratio_image=grey), degraded)["ratio"], float(expected),
-                               rtol=1e-5)
+    np.testing.assert_allclose(_terms(outputs, batch, _only("ratio", ratio_image=grey), degraded)["ratio"],
+                               float(expected), rtol=1e-5)
 
 
 def test_the_model_s_light_units_and_centre_range_reach_the_light_field():
