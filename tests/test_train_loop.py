@@ -32,9 +32,14 @@ def _params(state):
   return jax.tree.map(np.asarray, jax.device_get(state.params))
 
 
-def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, tmp_path):
+@pytest.fixture(scope="module")
+def whole(dataset, tmp_path_factory):
+  """An uninterrupted 6-step run, logging every step."""
+  return loop.train(_cfg(6), tmp_path_factory.mktemp("whole"), dataset, networks=tiny_networks())
+
+
+def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, whole, tmp_path):
   networks = tiny_networks()
-  whole = loop.train(_cfg(6), tmp_path / "whole", dataset, networks=networks)
   loop.train(_cfg(3), tmp_path / "split", dataset, networks=networks)
   resumed = loop.train(_cfg(6), tmp_path / "split", dataset, resume=True, networks=networks)
   assert int(resumed.state.step) == 6 and resumed.history[0]["step"] == 4
@@ -44,13 +49,15 @@ def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, tmp_
   np.testing.assert_allclose([h["loss"] for h in whole.history[3:]], [h["loss"] for h in resumed.history], rtol=1e-5)
   # validation ran at the end of the epoch (4 steps) and of the run, with the loss terms by name
   assert [v["step"] for v in whole.validation] == [4, 6] and "val/pe_image" in whole.validation[0]
-  assert (tmp_path / "whole" / "metrics.jsonl").read_text().count("\n") >= 6
+  assert (whole.workdir / "metrics.jsonl").read_text().count("\n") >= 6
+  # run_info.json: the resumed start, the first one kept
+  info = json.loads((tmp_path / "split" / "run_info.json").read_text())
+  assert info["start_step"] == 3 and [p["start_step"] for p in info["previous"]] == [0]
 
 
-def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, tmp_path):
-  networks = tiny_networks()
-  every = loop.train(_cfg(6), tmp_path / "every", dataset, networks=networks)
-  windowed = loop.train(_cfg(6, log_every=3), tmp_path / "windowed", dataset, networks=networks)
+def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, whole, tmp_path):
+  every = whole
+  windowed = loop.train(_cfg(6, log_every=3), tmp_path / "windowed", dataset, networks=tiny_networks())
   assert [h["step"] for h in windowed.history] == [3, 6] and [h["log_window"] for h in windowed.history] == [3, 3]
   for row, steps in zip(windowed.history, (every.history[:3], every.history[3:])):
     for key in ("loss", "loss/pe_image", "loss/smoothness"):
@@ -60,9 +67,6 @@ def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, t
   assert info["devices"][0]["platform"] == "cpu" and len(info["package"]["commit"]) >= 7
   events = b"".join(p.read_bytes() for p in (tmp_path / "windowed" / "tensorboard").iterdir())
   assert b"_hparams_/experiment" in events and b"optim.learning_rate" in events   # the config as hyperparameters
-  loop.train(_cfg(8, log_every=3), tmp_path / "windowed", dataset, resume=True, networks=networks)
-  info = json.loads((tmp_path / "windowed" / "run_info.json").read_text())
-  assert info["start_step"] == 6 and [p["start_step"] for p in info["previous"]] == [0]
 
 
 def test_a_fresh_run_refuses_a_workdir_with_checkpoints(dataset, tmp_path):
