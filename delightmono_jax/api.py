@@ -67,6 +67,8 @@ class Model:
       count = len(batch)
       batch = np.concatenate([batch, np.repeat(batch[-1:], chunk - count, 0)])
       for key, values in predictor(batch).items():
+        if key == "depth":
+          continue   # computed below from the upsampled disparity
         maps.setdefault(key, []).extend(image_io.resize_bilinear(np.asarray(v), *out_hw) for v in values[:count])
     result = {}
     if "depth" in wanted:

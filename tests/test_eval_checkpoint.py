@@ -239,7 +239,7 @@ def test_exported_model_runs_with_jax_and_numpy_alone_and_equals_predict(trained
   done = subprocess.run([sys.executable, str(out / "run.py"), "small.npy", "x.npy"], cwd=tmp_path,
                         capture_output=True, text=True, timeout=300)
   assert done.returncode == 2 and f"expected uint8 [N, {SIZE}, {SIZE}, 3]" in done.stderr
-  with pytest.raises(FileExistsError, match="already exists"):
+  with pytest.raises(ValueError, match="--out .* already exists"):
     cli.main(["--debug", "export", "--checkpoint", str(workdir), "--out", str(out)])
   with pytest.raises(ValueError, match="expected some of"):
     cli.main(["--debug", "export", "--checkpoint", str(workdir), "--out", str(tmp_path / "x"), "--platforms", "gpu"])

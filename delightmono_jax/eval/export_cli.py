@@ -10,6 +10,7 @@ import pathlib
 
 from delightmono_jax.eval import jax_export
 from delightmono_jax.train.checkpoint import restore_for_inference
+from delightmono_jax.weights.checkpoint import check_new_directory
 from delightmono_jax.weights.files import save_torch_state_dict
 from delightmono_jax.weights.monodepth2 import depth_net_to_monodepth2, pose_net_to_monodepth2
 
@@ -30,9 +31,7 @@ def export_monodepth2(cfg, variables, out) -> list[pathlib.Path]:
   if tuple(cfg.model.scales) != (0, 1, 2, 3):
     raise ValueError(f"--format monodepth2: model.scales {cfg.model.scales}, but Monodepth2's depth decoder has "
                      "scales (0, 1, 2, 3)")
-  out = pathlib.Path(out)
-  if out.exists():
-    raise FileExistsError(f"--out {str(out)!r} already exists; give a new directory")
+  out = check_new_directory(out, "--out")
   files = {**depth_net_to_monodepth2(variables["depth"], cfg.data.height, cfg.data.width),
            **pose_net_to_monodepth2(variables["pose"])}
   out.mkdir(parents=True)

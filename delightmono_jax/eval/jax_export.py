@@ -22,6 +22,7 @@ from jax import export
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.eval import exported_run, inference
+from delightmono_jax.weights.checkpoint import check_new_directory
 
 PLATFORMS = ("cpu", "cuda", "tpu")
 
@@ -45,9 +46,7 @@ def export_depth(cfg, variables, out, platforms=PLATFORMS, source: str = "") -> 
   unknown = sorted(set(platforms) - set(PLATFORMS))
   if unknown or not platforms:
     raise ValueError(f"platforms {tuple(platforms)}: expected some of {PLATFORMS}")
-  out = pathlib.Path(out)
-  if out.exists():
-    raise FileExistsError(f"--out {str(out)!r} already exists; give a new directory")
+  out = check_new_directory(out, "--out")
   height, width = cfg.data.height, cfg.data.width
   depth, weights = depth_function(cfg, variables)
   batch = export.symbolic_shape("n")[0]

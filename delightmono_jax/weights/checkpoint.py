@@ -8,11 +8,12 @@ import orbax.checkpoint as ocp
 from delightmono_jax.errors import first_line
 
 
-def check_new_directory(directory) -> pathlib.Path:
-  """-> the absolute path; raises ValueError if something is already there (checkpoints are never overwritten)."""
+def check_new_directory(directory, what: str = "checkpoint directory") -> pathlib.Path:
+  """-> the absolute path; raises ValueError naming ``what`` if something is already there (checkpoints and
+  exports are never overwritten)."""
   path = pathlib.Path(directory).resolve()
   if path.exists():
-    raise ValueError(f"checkpoint directory {str(path)!r} already exists; give a new path")
+    raise ValueError(f"{what} {str(path)!r} already exists; give a new path")
   return path
 
 
