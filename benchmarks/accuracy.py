@@ -27,7 +27,7 @@ import numpy as np
 
 from delightmono_jax import config as config_lib
 from delightmono_jax.data.synthetic import render_dataset
-from delightmono_jax.eval import evaluate_cli, export
+from delightmono_jax.eval import evaluate, export
 from delightmono_jax.train import data_setup, loop, run_info
 from delightmono_jax.train.final_eval import evaluate_test_split
 
@@ -159,9 +159,11 @@ def run_row(name: str, study: Study, row: Row, seed: int, data: str, results=RES
   report = evaluate_test_split(result, data)
   eval_seconds = time.perf_counter() - started
   validations, losses = learning_curve(workdir)
+  commits = run_info.training_commits(workdir) or [run_info.code_commit()]   # what trained, resumes included
   record = {"study": name, "row": row.name, "config_file": f"configs/{row.config}", "seed": seed,
             "overrides": [*BUDGET, *study.overrides, *row.overrides, f"train.seed={seed}"],
-            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data}, "commit": run_info.code_commit(),
+            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data},
+            "commit": commits[-1], "training_commits": commits, "evaluation_commit": run_info.code_commit(),
             "machine": machine(), "steps": int(jax.device_get(result.state.step)),
             "wall_seconds": {"training": wall, "test_evaluation": eval_seconds},
             "skipped_steps": result.skipped_steps, "learning_curve": validations, "training_losses": losses,
@@ -187,11 +189,9 @@ def flat_wall(name: str, study: Study, data: str, results=RESULTS) -> dict:
   if out.is_file():
     return json.loads(out.read_text())
   cfg = row_config(study, study.rows[0], 0)
-  parser = argparse.ArgumentParser()
-  evaluate_cli.add_arguments(parser)
-  args = parser.parse_args(["--checkpoint", "flat wall", "--data", data, "--split", "test", "--dataset",
-                            "synthetic", "--no-pose", "--batch-size", "8"])
-  report = evaluate_cli.evaluate(args, cfg, _FlatWall())
+  report = evaluate.evaluate_model(cfg, _FlatWall(), data=data, split="test", dataset="synthetic", batch_size=8,
+                                   pose=False, checkpoint="flat wall")
+  print(evaluate.summary(report))
   record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data}, "commit": run_info.code_commit(),
             "test": report}
   export.write_json(out, record)

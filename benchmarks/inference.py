@@ -7,7 +7,7 @@ call (depth, reflectance and illumination nets and the light field: `predict --o
 illumination`) and depth alone (`predict`'s default, the depth net only). Prints, per batch size and variant,
 frames/s of the jitted model call, the FLOPs per frame from XLA's cost analysis, the achieved FLOP/s next to this
 machine's f32 matmul throughput (2048x2048, measured in the same run), the depth-only / full ratio, and the
-end-to-end frames/s of `predict_cli.predict` on a synthetic mp4 at the model's resolution (decode, field-of-view
+end-to-end frames/s of `eval.predict.predict` on a synthetic mp4 at the model's resolution (decode, field-of-view
 estimate, model, writing every per-frame file and the montage; no .ply).
 Random-initialised weights: speed does not depend on the values.
 """
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from delightmono_jax import config, models
-from delightmono_jax.eval import inference, predict_cli
+from delightmono_jax.eval import inference, predict
 
 _CACHE = pathlib.Path(__file__).resolve().parent.parent / ".cache" / "jax_compilation"
 jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", str(_CACHE)))
@@ -110,15 +110,11 @@ def main():
   with tempfile.TemporaryDirectory() as tmp:
     video = pathlib.Path(tmp) / "clip.mp4"
     write_video(video, args.video_frames, args.height, args.width)
-    parser = argparse.ArgumentParser()
-    predict_cli.add_arguments(parser)
     seconds = {}
     for name, predictor in predictors.items():     # compiled already: the model calls above had this shape
-      run_args = parser.parse_args(["--checkpoint", "benchmark", "--input", str(video), "--out",
-                                    str(pathlib.Path(tmp) / f"out_{len(seconds)}"), "--batch-size", str(batch),
-                                    "--outputs", PREDICT_OUTPUTS[name]])
       start = time.perf_counter()
-      predict_cli.predict(run_args, cfg, predictor)
+      plan = predict.plan(str(video), outputs=PREDICT_OUTPUTS[name].split(","), batch_size=batch)
+      predict.predict(cfg, predictor, plan, str(pathlib.Path(tmp) / f"out_{len(seconds)}"))
       seconds[name] = time.perf_counter() - start
   for name in VARIANTS:
     rate = args.video_frames / seconds[name]

@@ -13,6 +13,7 @@ in training mode (as the step sees them):
   python -m benchmarks.ird_diagnostics --checkpoint WORKDIR --data DIR [--split test] [--frames 8] [--out FILE.png]
 """
 import argparse
+import dataclasses
 
 import delightmono_jax  # noqa: F401  (XLA flags before JAX initialises)
 import cv2
@@ -23,12 +24,12 @@ import numpy as np
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.data import build_dataset
+from delightmono_jax.models import delightmono
 from delightmono_jax.ops import illumination
 from delightmono_jax.ops.metrics import disp_to_depth
-from delightmono_jax.train import forward as forward_lib
-from delightmono_jax.train import loss_terms
 from delightmono_jax.train.checkpoint import restore_for_inference
 from delightmono_jax.train.loop import train_keys
+from delightmono_jax.ops.masks import field_of_view
 from delightmono_jax.train.step import loss_and_aux
 
 
@@ -81,10 +82,12 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
              for g in models.GROUPS]
     print(f"| {name} | {float(terms[name]):.5f} | {weight:g} | " + " | ".join(f"{n:.3e}" for n in norms) + " |")
 
-  outputs, _ = forward_lib.forward(networks, cfg, variables, batch, train=False)
-  need_light, _ = forward_lib.needs(cfg.loss)
-  if not need_light:
+  needs = delightmono.Needs.for_training(cfg)
+  if not needs.light:
     return
+  needs = dataclasses.replace(needs, degradation=delightmono.Degradation.from_loss(cfg.loss))  # L_dg's input, shown
+  outputs, _ = delightmono.forward(networks, cfg.model, variables, batch["images_aug"], False, needs,
+                                   fov=field_of_view(batch))
   theta, center = np.asarray(outputs["theta"]), np.asarray(outputs["center"])
   print(f"light field: theta {theta.mean():.3f} +- {theta.std():.3f}, centre x {center[:, 0].mean():.3f} +- "
         f"{center[:, 0].std():.3f}, y {center[:, 1].mean():.3f} +- {center[:, 1].std():.3f}")
@@ -92,7 +95,7 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
   attenuation = np.asarray(illumination.attenuation(depth, cfg.loss.beta, cfg.loss.attenuation_sign))
   light = np.asarray(outputs["light"])
   reflectance = np.asarray(outputs["reflectance"][0]) if "reflectance" in outputs else None
-  degraded = np.asarray(loss_terms.degraded_input(outputs, batch, cfg))
+  degraded = np.asarray(outputs["degraded"])
   scores = {"L": [], "L*A": [], "R": []}
   rows = []
   for i, item in enumerate(items):

@@ -1,5 +1,5 @@
 """The encoders' max pool and batch norm (fwd + bwd, jit) against flax's ``nn.max_pool`` / ``nn.BatchNorm``, and
-the train step's squared gradient norm (``ops.reductions.sum_of_squares``) against ``jnp.sum(x * x)``.
+the train step's squared gradient norm (``xla_cpu.sum_of_squares``) against ``jnp.sum(x * x)``.
 
 At the shapes of the ResNet-18 encoders at 128x160 (depth net batch 4, pose net batch 8) and of their kernels,
 side by side in one process. Run: python -m benchmarks.layers [--repeats 7]
@@ -11,8 +11,8 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.common import time_fn
-from delightmono_jax.models.layers import BatchNorm, max_pool_3x3_stride2
-from delightmono_jax.ops.reductions import sum_of_squares
+from delightmono_jax.models.layers import BatchNorm
+from delightmono_jax.xla_cpu import max_pool_3x3_stride2, sum_of_squares
 
 SHAPES = ((8, 64, 80, 64), (4, 64, 80, 64), (8, 32, 40, 64), (4, 32, 40, 64), (8, 16, 20, 128), (4, 4, 5, 512))
 KERNELS = ((3, 3, 512, 512), (3, 3, 256, 256), (3, 3, 64, 64), (512,))

@@ -26,7 +26,7 @@ from delightmono_jax.data import build_dataset
 from delightmono_jax.eval import depth_eval, protocols
 from delightmono_jax.ops import geometry
 from delightmono_jax.train import loss_terms
-from delightmono_jax.train.forward import pose_pairs
+from delightmono_jax.models.delightmono import pose_pairs
 
 
 def _sigmoid_disparities(depth, cfg) -> dict:

@@ -13,6 +13,7 @@ from delightmono_jax import config, models
 from delightmono_jax import progress as progress_lib
 from delightmono_jax.data import image_io
 from delightmono_jax.eval import export, inference, predict_cli
+from delightmono_jax.eval import predict as predict_lib
 
 HEIGHT, WIDTH = 64, 64
 
@@ -96,7 +97,7 @@ def test_predict_at_the_models_resolution_and_depth_alone(tmp_path, model):
   for i in range(3):
     np.testing.assert_allclose(np.load(out / "depth" / f"{i:06d}.npy"), expected[i, ..., 0], rtol=1e-5)
   assert cv2.imread(str(out / "montage" / "000000.png")).shape == (HEIGHT, 2 * WIDTH, 3)
-  assert predict_cli.model_outputs(predict_cli.parse_outputs("ply,depth,illumination")) == ("depth", "illumination")
+  assert predict_lib.model_outputs(predict_cli.parse_outputs("ply,depth,illumination")) == ("depth", "illumination")
 
 
 def test_predict_leaves_what_lies_outside_the_field_of_view_invalid(tmp_path, model, capsys):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from delightmono_jax import models
-from delightmono_jax.eval import evaluate_cli, inference
+from delightmono_jax.eval import evaluate, evaluate_cli, inference
 from tests import train_fixtures
 from tests.test_eval_cli import synthetic_dataset
 
@@ -41,14 +41,14 @@ def scored(root, tiny):
     return outputs
 
   # batch 2: the last batch is padded at its end, so the first FRAMES recorded are the split's frames
-  report = evaluate_cli.evaluate_model(cfg, recording, data=str(root), dataset="synthetic", batch_size=2)
+  report = evaluate.evaluate_model(cfg, recording, data=str(root), dataset="synthetic", batch_size=2)
   disps = np.concatenate(seen)[:FRAMES]
   assert disps.shape == (FRAMES, train_fixtures.H, train_fixtures.W, 1) and "decomposition" in report
   return report, disps
 
 
 def external(path, root, **kwargs):
-  return evaluate_cli.evaluate_predictions(str(path), data=str(root), dataset="synthetic", batch_size=2, **kwargs)
+  return evaluate.evaluate_predictions(str(path), data=str(root), dataset="synthetic", batch_size=2, **kwargs)
 
 
 def parse(*argv):
@@ -132,9 +132,9 @@ def test_the_command_lines_flip_tta_scores_the_flip_combination(tmp_path, root, 
                                 "--out", prefix)) == 0
   saved = json.loads((tmp_path / "tta.json").read_text())
   assert saved["flip_tta"] is True and saved["checkpoint"] == "ckpt"
-  expected = evaluate_cli.evaluate_model(cfg, inference.make_predictor(cfg, variables, flip_tta=True), data=str(root),
+  expected = evaluate.evaluate_model(cfg, inference.make_predictor(cfg, variables, flip_tta=True), data=str(root),
                                          batch_size=3)
-  plain = evaluate_cli.evaluate_model(cfg, inference.make_predictor(cfg, variables), data=str(root), batch_size=3)
+  plain = evaluate.evaluate_model(cfg, inference.make_predictor(cfg, variables), data=str(root), batch_size=3)
   assert saved["depth"]["metrics"] == pytest.approx(expected["depth"]["metrics"], rel=1e-12)
   assert saved["depth"]["metrics"]["abs_rel"] != pytest.approx(plain["depth"]["metrics"]["abs_rel"], rel=1e-6)
   assert expected["flip_tta"] is False and plain["flip_tta"] is False   # evaluate_model records what it is told
@@ -143,7 +143,7 @@ def test_the_command_lines_flip_tta_scores_the_flip_combination(tmp_path, root, 
 def test_read_predictions_takes_a_folders_files_in_sorted_name_order(tmp_path):
   for name, value in (("10", 3.0), ("02", 2.0), ("01", 1.0)):
     np.save(tmp_path / f"frame_{name}.npy", np.full((4, 6, 1), value, np.float32))
-  maps, names = evaluate_cli.read_predictions(str(tmp_path))
+  maps, names = evaluate.read_predictions(str(tmp_path))
   assert names == [str(tmp_path / f"frame_{n}.npy") for n in ("01", "02", "10")]
   assert [m.shape for m in maps] == [(4, 6)] * 3 and [float(m[0, 0]) for m in maps] == [1.0, 2.0, 3.0]
 
@@ -215,4 +215,4 @@ def test_the_command_line_refuses_what_it_cannot_score(tmp_path, root, scored):
   with pytest.raises(ValueError, match=r"--pred-kind 'inverse'"):
     external(path, root, pred_kind="inverse")
   with pytest.raises(ValueError, match=r"--dataset 'kitti': evaluation needs ground truth"):
-    evaluate_cli.evaluate_predictions(str(path), data=str(root), dataset="kitti")
+    evaluate.evaluate_predictions(str(path), data=str(root), dataset="kitti")

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from delightmono_jax import config
 from delightmono_jax.eval import evaluate_cli, inference, pose_eval
-from delightmono_jax.train import forward as forward_lib
+from delightmono_jax.train.step import model_outputs
 from tests import data_trees, train_fixtures
 
 SIZE = 32
@@ -143,7 +143,7 @@ def test_pose_fn_inverts_trainings_target_to_source_transforms():
   cfg, networks, variables = train_fixtures.tiny_setup()
   variables["pose"]["params"] = jax.tree.map(lambda x: x * 5.0, variables["pose"]["params"])  # visible motion
   batch = train_fixtures.random_batch(batch_size=2)
-  outputs, _ = forward_lib.forward(networks, cfg, variables, batch, train=False)
+  outputs, _ = model_outputs(networks, cfg, variables, batch, train=False)
   transforms = np.asarray(outputs["T"])             # [2 sources (-1, +1), B, 4, 4]
   assert np.abs(transforms - np.eye(4)).max() > 0.05   # an inversion error would show
   rel = inference.pose_fn(networks)

@@ -51,9 +51,9 @@ def test_degradation_scales_and_form():
   def clean_gradient(form):
     cfg = _only("degradation", degradation_form=form)
     def loss(clean):
-      terms = loss_terms.compute_terms({**jax.tree.map(jnp.asarray, outputs), "disps": clean},
-                                       jax.tree.map(jnp.asarray, batch), cfg, jax.random.PRNGKey(0), True,
-                                       jax.tree.map(jnp.asarray, degraded))
+      terms = loss_terms.compute_terms({**jax.tree.map(jnp.asarray, outputs), "disps": clean,
+                                        "disps_degraded": jax.tree.map(jnp.asarray, degraded)},
+                                       jax.tree.map(jnp.asarray, batch), cfg, jax.random.PRNGKey(0))
       return terms["degradation"]
     return jax.grad(loss)(jax.tree.map(jnp.asarray, outputs["disps"]))
 

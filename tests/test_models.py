@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from delightmono_jax import config, models
-from delightmono_jax.models.layers import max_pool_3x3_stride2
+from delightmono_jax.xla_cpu import max_pool_3x3_stride2
 
 
 def _shapes(module, x, train=False):

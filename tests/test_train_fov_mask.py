@@ -74,7 +74,8 @@ def _bordered(batch, outputs, degraded, fov_content):
 
 def _terms(outputs, batch, cfg, degraded, rng=jax.random.PRNGKey(0)):
   as_jax = jax.tree.map(jnp.asarray, (outputs, batch, degraded))
-  return {k: float(v) for k, v in loss_terms.compute_terms(as_jax[0], as_jax[1], cfg, rng, True, as_jax[2]).items()}
+  terms = loss_terms.compute_terms({**as_jax[0], "disps_degraded": as_jax[2]}, as_jax[1], cfg, rng)
+  return {k: float(v) for k, v in terms.items()}
 
 
 def _interior_mean(x):
@@ -151,9 +152,8 @@ def test_no_term_reads_or_moves_a_pixel_outside_the_field_of_view():
 
   def total(maps):
     out = {**outputs, "reflectance": maps["reflectance"], "light": maps["light"],
-           "disps": {**outputs["disps"], 0: maps["disp0"]}}
-    terms = loss_terms.compute_terms(out, jax.tree.map(jnp.asarray, batch), cfg, jax.random.PRNGKey(0), False,
-                                     jax.tree.map(jnp.asarray, degraded))
+           "disps": {**outputs["disps"], 0: maps["disp0"]}, "disps_degraded": jax.tree.map(jnp.asarray, degraded)}
+    terms = loss_terms.compute_terms(out, jax.tree.map(jnp.asarray, batch), cfg, jax.random.PRNGKey(0), False)
     return sum(terms.values())
 
   maps = {"reflectance": jnp.asarray(outputs["reflectance"]), "light": jnp.asarray(outputs["light"]),

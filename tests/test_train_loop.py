@@ -69,6 +69,17 @@ def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, w
   assert b"_hparams_/experiment" in events and b"optim.learning_rate" in events   # the config as hyperparameters
 
 
+
+def test_training_commits_lists_each_start_s_commit_once(tmp_path):
+  from delightmono_jax.train import run_info
+  assert run_info.training_commits(tmp_path) == []
+  entry = lambda commit: {"package": {"commit": commit}}  # noqa: E731
+  (tmp_path / "run_info.json").write_text(json.dumps({**entry("c3"), "previous": [entry("c1"), entry("c1"),
+                                                                                   entry("c2")]}))
+  assert run_info.training_commits(tmp_path) == ["c1", "c2", "c3"]
+  (tmp_path / "run_info.json").write_text("{cut")
+  assert run_info.training_commits(tmp_path) == []
+
 def test_a_fresh_run_refuses_a_workdir_with_checkpoints(dataset, tmp_path):
   loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks())
   with pytest.raises(FileExistsError, match="--resume"):
@@ -127,7 +138,7 @@ def test_a_leftover_temporary_checkpoint_does_not_block_a_fresh_run(dataset, tmp
 
 def test_ground_truth_poses_drive_the_warp_and_leave_the_pose_net_untrained(dataset, tmp_path):
   from delightmono_jax.data import build_dataset
-  from delightmono_jax.train import forward
+  from delightmono_jax.train.step import model_outputs
   cfg = dataclasses.replace(_cfg(3), train=dataclasses.replace(_cfg(3).train, pose_source="ground_truth",
                                                                ground_truth_pose_scale=0.01))
   networks = tiny_networks()
@@ -143,7 +154,7 @@ def test_ground_truth_poses_drive_the_warp_and_leave_the_pose_net_untrained(data
   item = train_ds[0]
   assert "depth_gt" not in item and item["pose_gt"].shape == (3, 4, 4)
   batch = {k: jax.numpy.asarray(item[k])[None] for k in ("images", "images_aug", "K", "pose_gt", "fov_mask")}
-  outputs, _ = forward.forward(networks, config_lib.resolve(cfg), initial, batch, train=False)
+  outputs, _ = model_outputs(networks, config_lib.resolve(cfg), initial, batch, train=False)
   for s in (1, 2):
     expected = np.linalg.inv(item["pose_gt"][s]) @ item["pose_gt"][0]
     expected[:3, 3] *= 0.01

@@ -10,7 +10,8 @@ import pytest
 
 from delightmono_jax.ops import geometry, losses, metrics
 from delightmono_jax.train import step as step_lib
-from delightmono_jax.train.forward import forward, to_float
+from delightmono_jax.ops.images import to_float
+from delightmono_jax.train.step import model_outputs
 from delightmono_jax.train.state import merge_variables, split_variables
 from tests.train_fixtures import random_batch, tiny_setup
 
@@ -81,7 +82,7 @@ def test_reflectance_gradient_is_exactly_zero_without_reconstruction():
 
 def _monodepth2_loss(params, stats, batch, rng, networks, cfg):
   """Monodepth2's loss written directly from the ops: 4 scales upsampled, min reprojection + automask, smoothness."""
-  outputs, _ = forward(networks, cfg, merge_variables(params, stats), batch, train=True)
+  outputs, _ = model_outputs(networks, cfg, merge_variables(params, stats), batch, train=True)
   frames = to_float(batch["images"])
   target = frames[:, 0]
   total = 0.0

@@ -143,16 +143,21 @@ class DepthResult:
 
   def table(self) -> str:
     """The protocol, the counts, and a metrics table with CIs."""
-    lines = [self.protocol.describe(),
-             f"frames: {self.num_frames} evaluated, {len(self.dropped_frames)} dropped (no valid gt pixel)"]
-    stats = self.ratio_stats()
-    if stats:
-      lines.append(f"scale ratios: mean {stats['mean']:.4g}, std {stats['std']:.4g}, median {stats['median']:.4g}, "
-                   f"std/median {stats['std_over_median']:.4f}")
-    lines.append("      " + " | ".join(f"{n:>16}" for n in METRIC_NAMES))
-    lines.append("mean  " + " | ".join(f"{self.metrics[n]:16.4f}" for n in METRIC_NAMES))
-    lines.append("ci95  " + " | ".join(f"[{self.ci95[n][0]:6.3f},{self.ci95[n][1]:7.3f}]" for n in METRIC_NAMES))
-    return "\n".join(lines)
+    return depth_table(self.to_dict())
+
+
+def depth_table(depth: dict) -> str:
+  """:meth:`DepthResult.to_dict`'s dict -> the protocol, the counts, and a metrics table with CIs."""
+  lines = [depth["protocol_description"],
+           f"frames: {depth['num_frames']} evaluated, {depth['num_dropped_empty_gt']} dropped (no valid gt pixel)"]
+  stats = depth["scale_ratios"]
+  if stats:
+    lines.append(f"scale ratios: mean {stats['mean']:.4g}, std {stats['std']:.4g}, median {stats['median']:.4g}, "
+                 f"std/median {stats['std_over_median']:.4f}")
+  lines.append("      " + " | ".join(f"{n:>16}" for n in METRIC_NAMES))
+  lines.append("mean  " + " | ".join(f"{depth['metrics'][n]:16.4f}" for n in METRIC_NAMES))
+  lines.append("ci95  " + " | ".join(f"[{depth['ci95'][n][0]:6.3f},{depth['ci95'][n][1]:7.3f}]" for n in METRIC_NAMES))
+  return "\n".join(lines)
 
 
 def evaluate_depth(gt_depths, pred_disps, protocol: Protocol, sequences=None) -> DepthResult:

@@ -1,4 +1,5 @@
-"""The model side of evaluation and prediction: images -> disparity, depth, reflectance, light field.
+"""The model side of evaluation and prediction: images -> disparity, depth, reflectance, light field, poses
+(``models.delightmono.forward`` in inference mode).
 
 One ``jax.jit`` program per batch shape (callers pad the last batch so that a run compiles once); the variables
 are an argument, not a constant folded into the program.
@@ -12,10 +13,10 @@ import numpy as np
 
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
-from delightmono_jax.ops import geometry, illumination
+from delightmono_jax.models import delightmono
 from delightmono_jax.ops.flip_tta import post_process_disparity
+from delightmono_jax.ops.images import to_float
 from delightmono_jax.ops.metrics import disp_to_depth
-from delightmono_jax.train.forward import to_float
 
 InferenceFn = Callable[[np.ndarray], dict]
 PoseFn = Callable[[np.ndarray], np.ndarray]
@@ -39,28 +40,33 @@ def inference_fn(networks, model_cfg, outputs=OUTPUTS, flip_tta: bool = False):
   if unknown or not outputs:
     raise ValueError(f"outputs {tuple(outputs)}: expected some of {OUTPUTS}")
 
-  def scaled_disparity(depth_variables, images):
+  def run(variables, images, needs):
+    return delightmono.forward(networks, model_cfg, variables, images[:, None], False, needs)[0]
+
+  def scaled_disparity(variables, images):
     batch = jnp.concatenate([images, images[:, :, ::-1]]) if flip_tta else images
-    sigmoid = networks.depth.apply(depth_variables, batch, train=False)[0]
-    disp = disp_to_depth(sigmoid, model_cfg.min_depth, model_cfg.max_depth)[0]
+    disp = disp_to_depth(run(variables, batch, delightmono.Needs())["disps"][0], model_cfg.min_depth,
+                         model_cfg.max_depth)[0]
     if not flip_tta:
       return disp
     return post_process_disparity(disp[:len(images)], disp[len(images):, :, ::-1])
+
+  others = delightmono.Needs(depth=False, reflectance="target" if "reflectance" in outputs else "none",
+                             light="illumination" in outputs)
 
   @jax.jit
   def apply(variables, images):
     images = to_float(images)
     result = {}
     if "depth" in outputs:
-      result["disp"] = scaled_disparity(variables["depth"], images)
+      result["disp"] = scaled_disparity(variables, images)
       result["depth"] = 1.0 / result["disp"]
-    if "reflectance" in outputs:
-      result["reflectance"] = networks.reflectance.apply(variables["reflectance"], images, train=False)
-    if "illumination" in outputs:
-      raw = networks.illumination.apply(variables["illumination"], images, train=False)
-      theta, center = illumination.light_params(raw, model_cfg.center_range)
-      result["light"] = illumination.light_field(theta, center, images.shape[1], images.shape[2],
-                                                 model_cfg.light_units)
+    if others.reflectance != "none" or others.light:
+      out = run(variables, images, others)
+      if "reflectance" in outputs:
+        result["reflectance"] = out["reflectance"][0]
+      if "illumination" in outputs:
+        result["light"] = out["light"]
     return result
 
   return apply
@@ -69,13 +75,14 @@ def inference_fn(networks, model_cfg, outputs=OUTPUTS, flip_tta: bool = False):
 def pose_fn(networks):
   """-> jitted ``f(variables, pairs) -> rel [B, 4, 4]`` for pairs ``[I_k, I_{k+1}]`` ([B, H, W, 6] uint8 or float,
   the earlier frame's channels first, as in training): ``rel`` maps camera k+1 points into camera k
-  (``pose_eval``'s relative convention). The pose net's transform of a pair maps the first camera into the
-  second (training uses it as is when the source is the later frame), so ``rel`` is its inverse."""
+  (``pose_eval``'s relative convention). That is the model's ``T`` with ``I_{k+1}`` the target and ``I_k`` its
+  source at offset -1 (the pair in the same temporal order, the pose net's transform inverted)."""
 
   @jax.jit
   def apply(variables, pairs):
-    axisangle, translation = networks.pose.apply(variables["pose"], to_float(pairs), train=False)
-    return geometry.transformation_from_parameters(axisangle, translation, invert=True)
+    frames = jnp.stack([pairs[..., 3:], pairs[..., :3]], axis=1)
+    needs = delightmono.Needs(depth=False, pose_offsets=(0, -1))
+    return delightmono.forward(networks, None, variables, frames, False, needs)[0]["T"][0]
 
   return apply
 

@@ -1,13 +1,12 @@
-"""Small layers shared by the networks: torch-style initialisers, batch norm, padded convolutions, max pooling,
-nearest upsampling."""
-import functools
+"""Small layers shared by the networks: torch-style initialisers, batch norm, padded convolutions, nearest
+upsampling (the encoders' max pool is ``xla_cpu.max_pool_3x3_stride2``)."""
 from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from delightmono_jax.ops.normalization import batch_norm_train
+from delightmono_jax.xla_cpu import batch_norm_train
 
 # torchvision's ResNet init: kaiming_normal_(mode="fan_out", nonlinearity="relu") (jax "normal" is untruncated).
 KAIMING_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
@@ -76,19 +75,3 @@ def upsample_nearest(x):
   """Nearest-neighbour x2 upsampling (torch F.interpolate(scale_factor=2, mode="nearest")): [B,H,W,C] ->
   [B,2H,2W,C]."""
   return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
-
-
-def max_pool_3x3_stride2(x):
-  """torch ``MaxPool2d(3, stride=2, padding=1)`` on [B,H,W,C], separably: the max of three column-strided slices of
-  the input padded with -inf, then of three row-strided slices of that.
-
-  Its gradient is a few elementwise selects; that of ``nn.max_pool`` (reduce-window, differentiated through
-  select-and-scatter) costs XLA:CPU about 10x more (``python -m benchmarks.layers``), that of the max of all nine
-  2-D slices 1.1-2x more (benchmarks/RESULTS.md). Ties get split gradients instead of torch's first-index choice;
-  after a ReLU the tied values are zeros, whose gradient the ReLU drops, so the networks' gradients agree.
-  """
-  _, height, width, _ = x.shape
-  out_h, out_w = (height - 1) // 2 + 1, (width - 1) // 2 + 1
-  padded = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=-jnp.inf)
-  columns = functools.reduce(jnp.maximum, [padded[:, :, j:j + 2 * out_w - 1:2] for j in range(3)])
-  return functools.reduce(jnp.maximum, [columns[:, i:i + 2 * out_h - 1:2] for i in range(3)])

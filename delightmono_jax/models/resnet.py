@@ -9,7 +9,8 @@ from typing import Any
 import flax.linen as nn
 import jax.numpy as jnp
 
-from delightmono_jax.models.layers import KAIMING_FAN_OUT, BatchNorm, max_pool_3x3_stride2
+from delightmono_jax.models.layers import KAIMING_FAN_OUT, BatchNorm
+from delightmono_jax.xla_cpu import max_pool_3x3_stride2
 
 # num_layers -> (bottleneck block?, blocks per stage)
 ARCHITECTURES = {18: (False, (2, 2, 2, 2)), 34: (False, (3, 4, 6, 3)), 50: (True, (3, 4, 6, 3))}

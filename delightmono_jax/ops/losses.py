@@ -4,21 +4,11 @@ import jax.numpy as jnp
 
 from delightmono_jax.ops.checks import check_same_hw, check_shape
 from delightmono_jax.ops.masks import masked_mean
+from delightmono_jax.xla_cpu import box_mean_3x3
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 _EXCLUDED = 1e4  # the error of a candidate that reads an invalid pixel: far above any photometric error (<= 1)
-
-
-def _box3(x: jax.Array) -> jax.Array:
-  """3x3 mean with reflection padding 1 on ``[B, H, W, C]`` (same size out).
-
-  Two separable ``reduce_window`` sums: their gradient is half the cost of shifted-slice sums on CPU.
-  """
-  x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
-  x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 3, 1, 1), (1, 1, 1, 1), "VALID")
-  x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 1, 3, 1), (1, 1, 1, 1), "VALID")
-  return x / 9.0
 
 
 def ssim_loss(x: jax.Array, y: jax.Array) -> jax.Array:
@@ -26,10 +16,10 @@ def ssim_loss(x: jax.Array, y: jax.Array) -> jax.Array:
   check_shape("x", x, "[B, H, W, C]", rank=4)
   if x.shape != y.shape:
     raise ValueError(f"y has shape {tuple(y.shape)}, expected the shape of x {tuple(x.shape)}")
-  mu_x, mu_y = _box3(x), _box3(y)
-  sigma_x = _box3(x * x) - mu_x**2
-  sigma_y = _box3(y * y) - mu_y**2
-  sigma_xy = _box3(x * y) - mu_x * mu_y
+  mu_x, mu_y = box_mean_3x3(x), box_mean_3x3(y)
+  sigma_x = box_mean_3x3(x * x) - mu_x**2
+  sigma_y = box_mean_3x3(y * y) - mu_y**2
+  sigma_xy = box_mean_3x3(x * y) - mu_x * mu_y
   numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
   denominator = (mu_x**2 + mu_y**2 + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
   return jnp.clip((1 - numerator / denominator) / 2, 0.0, 1.0)

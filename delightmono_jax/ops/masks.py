@@ -44,3 +44,11 @@ def unsaturated(images: jax.Array, threshold: float) -> jax.Array:
   """1 where the brightest channel of ``images [..., 3]`` (in [0, 1]) lies below ``threshold`` (a specular
   highlight's pixels reach it): ``[..., 1]``."""
   return (jnp.max(images, axis=-1, keepdims=True) < threshold).astype(images.dtype)
+
+
+def field_of_view(batch: dict) -> jax.Array:
+  """``batch['fov_mask']`` as float ``[B, H, W, 1]``; all ones for a batch without one."""
+  if "fov_mask" in batch:
+    return batch["fov_mask"].astype(jnp.float32)
+  images = batch["images"]
+  return jnp.ones(images.shape[:1] + images.shape[2:4] + (1,), jnp.float32)

@@ -1,6 +1,8 @@
 """Depth from the sigmoid disparity, and the standard depth metrics (numpy, one frame at a time)."""
 import numpy as np
 
+from delightmono_jax.ops.images import resize_bilinear
+
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 
 
@@ -13,6 +15,12 @@ def disp_to_depth(sigmoid_disp, min_depth: float, max_depth: float):
   max_disp = 1.0 / min_depth
   disp = min_disp + (max_disp - min_disp) * sigmoid_disp
   return disp, 1.0 / disp
+
+
+def full_resolution_depth(sigmoid_disp, min_depth: float, max_depth: float, height: int, width: int):
+  """The depth ``[B, height, width, 1]`` of one scale's sigmoid disparity ``[B, h, w, 1]``: upsampled bilinearly to
+  full resolution first, as Monodepth2 does for its losses (jax arrays)."""
+  return disp_to_depth(resize_bilinear(sigmoid_disp, height, width), min_depth, max_depth)[1]
 
 
 def depth_errors(gt, pred, min_depth: float = 1e-3, max_depth: float = 150.0, median_scaling: bool = True) -> dict:

@@ -1,5 +1,5 @@
 """The end of a training run: the test split scored under the config's protocol, printed and saved."""
-from delightmono_jax.eval import evaluate_cli
+from delightmono_jax.eval import evaluate
 from delightmono_jax.eval.inference import make_pose_predictor, make_predictor
 from delightmono_jax.train import data_setup
 from delightmono_jax.train.state import merge_variables
@@ -10,7 +10,7 @@ def evaluate_test_split(result, data_arg: str | None = None) -> dict | None:
   would; writes ``workdir/eval/test.{json,csv}``."""
   cfg = result.cfg
   path = data_setup.resolve_data_path(cfg, data_arg)
-  if cfg.data.dataset not in evaluate_cli.GROUND_TRUTH_DATASETS or not data_setup.split_exists(path, "test"):
+  if cfg.data.dataset not in evaluate.GROUND_TRUTH_DATASETS or not data_setup.split_exists(path, "test"):
     print(f"no test split with ground truth in {path}: skipping the test evaluation")
     return None
   (result.workdir / "eval").mkdir(exist_ok=True)
@@ -20,6 +20,8 @@ def evaluate_test_split(result, data_arg: str | None = None) -> dict | None:
   pose_predictor = (make_pose_predictor(cfg, variables, "train state", check=False)
                     if cfg.train.pose_source == "network" else None)
   print(f"test split of {path}:")
-  return evaluate_cli.evaluate_model(cfg, predictor, pose_predictor, data=path, split="test", dataset=cfg.data.dataset,
-                                     batch_size=cfg.train.batch_size, out=str(result.workdir / "eval" / "test"),
-                                     checkpoint=str(result.workdir))
+  report = evaluate.evaluate_model(cfg, predictor, pose_predictor, data=path, split="test", dataset=cfg.data.dataset,
+                                   batch_size=cfg.train.batch_size, out=str(result.workdir / "eval" / "test"),
+                                   checkpoint=str(result.workdir))
+  print(evaluate.summary(report))
+  return report

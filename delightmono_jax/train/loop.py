@@ -13,12 +13,11 @@ from delightmono_jax import models
 from delightmono_jax.data import pipeline
 from delightmono_jax.errors import TrainingFailed
 from delightmono_jax.train import data_setup, loss_terms, run_dir, run_info, sharding
-from delightmono_jax.train import forward as forward_lib
 from delightmono_jax.train.checkpoint import Checkpoints
 from delightmono_jax.train.logger import Logger, MetricWindow
 from delightmono_jax.train.optimizer import learning_rate_schedule, make_optimizer
 from delightmono_jax.train.state import create_train_state, merge_variables
-from delightmono_jax.train.step import make_train_step
+from delightmono_jax.train.step import make_train_step, model_outputs
 
 TRAIN_KEYS = ("images", "images_aug", "K", "fov_mask")
 
@@ -75,11 +74,8 @@ def make_eval_terms(networks, cfg):
 
   @jax.jit
   def fn(variables, batch, rng):
-    outputs, _ = forward_lib.forward(networks, cfg, variables, batch, train=False)
-    degraded = None
-    if cfg.loss.use_degradation:
-      degraded = networks.depth.apply(variables["depth"], loss_terms.degraded_input(outputs, batch, cfg), train=False)
-    return loss_terms.compute_terms(outputs, batch, cfg, rng, True, degraded)
+    outputs, _ = model_outputs(networks, cfg, variables, batch, train=False)
+    return loss_terms.compute_terms(outputs, batch, cfg, rng)
 
   return fn
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from delightmono_jax.ops import geometry, illumination, losses, masks, metrics
-from delightmono_jax.train.forward import to_float
+from delightmono_jax.ops.images import to_float
 
 GROUP_TERMS = {
     "depth": ("pe_image", "pe_reflectance", "degradation", "smoothness"),
@@ -45,26 +45,12 @@ def weighted_sum(terms: dict, loss_cfg, names) -> jax.Array:
   return sum((getattr(loss_cfg, f"w_{n}") * terms[n] for n in names if n in terms), jnp.zeros(()))
 
 
-def _upsample(disp, height, width):
-  if disp.shape[1:3] == (height, width):
-    return disp
-  return jax.image.resize(disp, (disp.shape[0], height, width, 1), method="linear", antialias=False)
-
-
 def _downsample(image, factor):
   """Area (box) downsampling by an integer factor, for the smoothness term's image at each scale."""
   if factor == 1:
     return image
   b, h, w, c = image.shape
   return image.reshape(b, h // factor, factor, w // factor, factor, c).mean(axis=(2, 4))
-
-
-def field_of_view(batch: dict) -> jax.Array:
-  """``batch['fov_mask']`` as float ``[B, H, W, 1]``; all ones for a batch without one."""
-  if "fov_mask" in batch:
-    return batch["fov_mask"].astype(jnp.float32)
-  images = batch["images"]
-  return jnp.ones(images.shape[:1] + images.shape[2:4] + (1,), jnp.float32)
 
 
 def _photometric_masks(frames, fov, loss_cfg):
@@ -100,33 +86,31 @@ def _min_reprojection_loss(sources, target, depth, transforms, K, automask, ssim
   return masks.masked_mean(error, pixel_valid)
 
 
-def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool = True,
-                  disps_degraded: dict | None = None) -> dict:
+def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool = True) -> dict:
   """Scalar terms of the enabled losses, averaged over the scales where a term has scales.
 
-  ``outputs``: from ``forward``; ``batch['images']`` un-jittered frames [B, F, H, W, 3] (uint8 or float),
-  ``batch['fov_mask']`` (optional) the field of view [B, H, W, 1] (1 inside);
-  ``disps_degraded``: the depth net's output on the degraded target (needed for ``degradation``).
+  ``outputs``: from ``models.delightmono.forward`` with ``Needs.for_training(cfg)``; ``batch['images']`` un-jittered
+  frames [B, F, H, W, 3] (uint8 or float), ``batch['fov_mask']`` (optional) the field of view [B, H, W, 1] (1 inside).
   """
-  loss_cfg, model_cfg = cfg.loss, cfg.model
+  loss_cfg = cfg.loss
   frames = to_float(batch["images"])
   target, sources = frames[:, 0], jnp.moveaxis(frames[:, 1:], 1, 0)
-  _, height, width, _ = target.shape
   K, transforms = batch["K"], outputs["T"]
-  fov = field_of_view(batch)
+  fov = masks.field_of_view(batch)
   valid = _photometric_masks(frames, fov, loss_cfg)
   stop = jax.lax.stop_gradient if routed else (lambda x: x)
-  scales = tuple(model_cfg.scales)
+  scales = tuple(cfg.model.scales)
   rngs = jax.random.split(rng, 2 * len(scales))
   terms = {}
   if "reflectance" in outputs and loss_cfg.use_pe_reflectance:
     refl = stop(outputs["reflectance"])
     refl_target, refl_sources = refl[0], refl[1:]
+  _, height, width, _ = target.shape
   pe_image, pe_refl, smooth, depths = [], [], [], []
   for i, s in enumerate(scales):
     disp = outputs["disps"][s]
-    _, depth = metrics.disp_to_depth(_upsample(disp, height, width), model_cfg.min_depth, model_cfg.max_depth)
-    depths.append(depth)   # full resolution; the finest scale's is the IRD model's D
+    depth = metrics.full_resolution_depth(disp, cfg.model.min_depth, cfg.model.max_depth, height, width)
+    depths.append(depth)   # the finest scale's is the IRD model's D
     if loss_cfg.use_pe_image:
       pe_image.append(_min_reprojection_loss(sources, target, depth, transforms, K, loss_cfg.automask,
                                              loss_cfg.ssim_weight, rngs[2 * i], valid))
@@ -158,18 +142,7 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
     clean = jax.lax.stop_gradient if loss_cfg.degradation_form == "one_sided" else (lambda x: x)
     dg_scales = scales if loss_cfg.degradation_scales == "all" else scales[:1]
     terms["degradation"] = sum(
-        masks.masked_mean(jnp.abs(clean(outputs["disps"][s]) - disps_degraded[s]), masks.shrink(fov, 2**s))
+        masks.masked_mean(jnp.abs(clean(outputs["disps"][s]) - outputs["disps_degraded"][s]), masks.shrink(fov, 2**s))
         for s in dg_scales
     ) / len(dg_scales)
   return terms
-
-
-def degraded_input(outputs: dict, batch: dict, cfg) -> jax.Array:
-  """The degraded target ``clip(I_t^aug * L * A(D_t), 0, 1)`` the depth net sees for ``L_dg`` (no gradient)."""
-  frames_aug = to_float(batch["images_aug"])
-  _, height, width, _ = frames_aug[:, 0].shape
-  _, depth0 = metrics.disp_to_depth(_upsample(outputs["disps"][cfg.model.scales[0]], height, width),
-                                    cfg.model.min_depth, cfg.model.max_depth)
-  degraded = illumination.degrade(frames_aug[:, 0], outputs["light"], depth0, cfg.loss.beta, cfg.loss.attenuation_sign,
-                                  field_of_view(batch), cfg.loss.attenuation_depth == "mean_normalised")
-  return jax.lax.stop_gradient(degraded)

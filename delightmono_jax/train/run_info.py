@@ -67,3 +67,15 @@ def write(workdir, start_step: int) -> dict:
   partial.write_text(json.dumps(info, indent=2) + "\n")
   partial.replace(path)
   return info
+
+
+def training_commits(workdir) -> list[str]:
+  """The code commits a run trained with, one per start (resumes included) without repeats, from its
+  ``run_info.json``; [] where it has none."""
+  path = pathlib.Path(workdir) / "run_info.json"
+  try:
+    info = json.loads(path.read_text())
+  except (OSError, ValueError):
+    return []
+  commits = [entry.get("package", {}).get("commit") for entry in [*info.get("previous", []), info]]
+  return list(dict.fromkeys(c for c in commits if c))

@@ -1,4 +1,4 @@
-"""The joint train step: forward of the four networks, the loss terms by name, one backward, per-group updates.
+"""The joint train step: the model's forward, the loss terms by name, one backward, per-group updates.
 
 ``stop_gradient`` routing (see ``loss_terms``) makes one ``jax.grad`` of the summed loss give each parameter group
 exactly the gradient of its own terms; ``tests/test_train_routing.py`` proves it against ``jax.grad`` of each group's
@@ -14,23 +14,29 @@ import optax
 
 from delightmono_jax import config as config_lib
 
-from delightmono_jax.ops.reductions import sum_of_squares
-from delightmono_jax.train import forward as forward_lib
+from delightmono_jax.models import delightmono
+from delightmono_jax.ops import geometry
+from delightmono_jax.ops.masks import field_of_view
 from delightmono_jax.train import loss_terms
 from delightmono_jax.train.sharding import data_sharded, replicated
 from delightmono_jax.train.state import TrainState, merge_variables
+from delightmono_jax.xla_cpu import sum_of_squares
+
+
+def model_outputs(networks, cfg, variables, batch: dict, train: bool) -> tuple[dict, dict]:
+  """The model's forward on a training batch: the jittered frames in, what the enabled terms read out (``T`` from
+  the ground-truth poses under ``train.pose_source = "ground_truth"``)."""
+  transforms = None
+  if cfg.train.pose_source == "ground_truth":
+    transforms = geometry.relative_transforms(batch["pose_gt"], cfg.train.ground_truth_pose_scale)
+  return delightmono.forward(networks, cfg.model, variables, batch["images_aug"], train,
+                             delightmono.Needs.for_training(cfg), transforms=transforms, fov=field_of_view(batch))
 
 
 def loss_and_aux(params, batch_stats, batch, rng, networks, cfg, routed: bool = True):
   """-> (total routed loss, (terms, new batch_stats)). ``routed=False`` drops the crossing stop-gradients (tests)."""
-  variables = merge_variables(params, batch_stats)
-  outputs, new_stats = forward_lib.forward(networks, cfg, variables, batch, train=True)
-  disps_degraded = None
-  if cfg.loss.use_degradation:
-    # The degraded pass updates no statistics: the running stats describe the clean images only.
-    disps_degraded = networks.depth.apply(variables["depth"], loss_terms.degraded_input(outputs, batch, cfg),
-                                          train=True, mutable=["batch_stats"])[0]
-  terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed, disps_degraded)
+  outputs, new_stats = model_outputs(networks, cfg, merge_variables(params, batch_stats), batch, train=True)
+  terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed)
   total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS)
   return total, (terms, {**batch_stats, **new_stats})
 

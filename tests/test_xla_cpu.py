@@ -1,10 +1,31 @@
-"""Training-mode batch norm with its hand-written gradient, against numpy and against autodiff."""
+"""The XLA:CPU forms of standard operations against their plain definitions: the matrix-vector sums against float64
+numpy and their non-finite propagation (the train step's guard), training-mode batch norm with its hand-written
+gradient against numpy and autodiff, the separable box filter against nine shifted slices."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.test_util import check_grads
 
-from delightmono_jax.ops.normalization import batch_norm_train
+from delightmono_jax.xla_cpu import batch_norm_train, box_mean_3x3, column_sum, sum_of_squares
+
+
+@pytest.mark.parametrize("shape", [(), (7,), (5, 3), (3, 3, 6, 4), (1, 1, 16, 32)])
+def test_sum_of_squares_matches_float64(shape):
+  x = np.random.default_rng(len(shape)).normal(1.0, 2.0, shape).astype(np.float32)
+  np.testing.assert_allclose(jax.jit(sum_of_squares)(jnp.asarray(x)), np.sum(x.astype(np.float64) ** 2), rtol=1e-5)
+
+
+def test_column_sum_matches_float64():
+  m = np.random.default_rng(0).normal(size=(37, 5)).astype(np.float32)
+  np.testing.assert_allclose(column_sum(jnp.asarray(m)), m.astype(np.float64).sum(0), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_one_non_finite_element_makes_the_sum_of_squares_non_finite(bad):
+  x = np.zeros((3, 3, 8, 8), np.float32)
+  x[2, 1, 5, 3] = bad
+  assert not np.isfinite(float(jax.jit(sum_of_squares)(jnp.asarray(x))))
 
 
 def _inputs(shape=(3, 5, 4, 6), seed=0):
@@ -51,3 +72,11 @@ def test_gradient_against_finite_differences():
   x, scale, bias = (jnp.asarray(a) for a in _inputs((2, 3, 3, 2), seed=3))
   check_grads(lambda a, s, b: batch_norm_train(a, s, b, 1e-3), (x, scale, bias), order=1, modes=("rev",),
               atol=2e-2, rtol=2e-2, eps=1e-2)
+
+
+def test_box_mean_is_the_mean_of_the_nine_reflection_padded_neighbours_and_differentiable():
+  x = np.random.default_rng(4).normal(size=(2, 5, 7, 3)).astype(np.float32)
+  padded = np.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
+  expected = sum(padded[:, i:i + 5, j:j + 7] for i in range(3) for j in range(3)) / 9.0
+  np.testing.assert_allclose(box_mean_3x3(jnp.asarray(x)), expected, rtol=1e-5, atol=1e-6)
+  check_grads(box_mean_3x3, (jnp.asarray(x),), order=1, modes=["rev"], atol=1e-2, rtol=1e-2)
