@@ -222,7 +222,8 @@ def predict(cfg, predictor: inference.InferenceFn, plan: Plan, out: str, *, mode
   over ``plan``'s frames and writes them into the new folder ``out`` -> the metadata written as predict.json.
 
   ``model_res``: the maps at the model's resolution instead of the input's; ``video_out``: also montage.mp4, at
-  ``fps`` (0: the input video's, or 10); ``checkpoint``: recorded; ``log``: where the announcement goes (default stderr).
+  ``fps`` (0: the input video's, or 10); ``checkpoint``: recorded; ``log``: where the announcement goes (default
+  stderr).
   """
   log = log or (lambda text: print(text, file=sys.stderr, flush=True))
   source = plan.source

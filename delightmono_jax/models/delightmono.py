@@ -3,8 +3,8 @@ inference alike.
 
 ``forward`` runs what a :class:`Needs` asks for, so the train step (``Needs.for_training``: what the enabled loss
 terms read), validation (the same, with the networks in inference mode) and inference (``eval.inference``: depth,
-reflectance, light field or poses) share one implementation. Adding a network means adding it here, in ``networks.py`` and in the config; the loss terms read
-its output from the dict this returns.
+reflectance, light field or poses) share one implementation. Adding a network means adding it here, in
+``networks.py`` and in the config; the loss terms read its output from the dict this returns.
 """
 import dataclasses
 
@@ -55,9 +55,9 @@ class Needs:
     loss = cfg.loss
     reflectance = "all" if loss.use_pe_reflectance else ("target" if loss.use_reconstruction else "none")
     degradation = Degradation.from_loss(loss) if loss.use_degradation else None
-    return cls(depth=True, pose_offsets=() if cfg.train.pose_source == "ground_truth" else tuple(cfg.data.frame_offsets),
-               reflectance=reflectance, light=loss.use_reconstruction or loss.use_ratio or loss.use_degradation,
-               degradation=degradation)
+    pose_offsets = () if cfg.train.pose_source == "ground_truth" else tuple(cfg.data.frame_offsets)
+    light = loss.use_reconstruction or loss.use_ratio or loss.use_degradation
+    return cls(depth=True, pose_offsets=pose_offsets, reflectance=reflectance, light=light, degradation=degradation)
 
 
 def _apply(network, variables, x, train):
@@ -110,7 +110,8 @@ def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool
   """Runs the networks ``needs`` asks for on ``frames``.
 
   Args:
-    model_cfg: ``config.ModelConfig`` (depth range, scales, the light field's centre range and units).
+    model_cfg: ``config.ModelConfig`` (depth range, scales, the light field's centre range and units); None
+      when ``needs`` asks for poses only (the pose net reads no model setting).
     variables: ``{group: {'params', 'batch_stats'?}}``.
     frames: the networks' inputs ``[B, F, H, W, 3]`` uint8 or float in [0, 1], frame 0 the target (in training the
       colour-jittered frames; the losses compare against the un-jittered ones).
@@ -120,9 +121,10 @@ def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool
     fov: the field of view ``[B, H, W, 1]`` (1 inside; default all ones), where the degraded image is built.
 
   Returns ``(outputs, batch_stats)``: outputs, where needed, ``disps {s: [B, H / 2^s, W / 2^s, 1]}`` (sigmoid; the
-  finest scale's depth at full resolution is the IRD model's D), ``T [S, B, 4, 4]`` (target -> each source), ``reflectance [F', B, H, W, 3]``, ``light [B, H, W, 1]``,
-  ``theta [B]``, ``center [B, 2]``, ``degraded [B, H, W, 3]`` (the degraded target, no gradient) and
-  ``disps_degraded {s: ...}`` (its disparities; its pass updates no statistics: they describe the clean images).
+  finest scale's depth at full resolution is the IRD model's D), ``T [S, B, 4, 4]`` (target -> each source),
+  ``reflectance [F', B, H, W, 3]``, ``light [B, H, W, 1]``, ``theta [B]``, ``center [B, 2]``, ``degraded
+  [B, H, W, 3]`` (the degraded target, no gradient) and ``disps_degraded {s: ...}`` (its disparities; its pass
+  updates no statistics: they describe the clean images).
   """
   frames = to_float(frames)
   _, _, height, width, _ = frames.shape
