@@ -26,10 +26,13 @@ import jax
 import numpy as np
 
 from delightmono_jax import config as config_lib
+from delightmono_jax.data import build_dataset
 from delightmono_jax.data.synthetic import render_dataset
 from delightmono_jax.eval import evaluate, export
 from delightmono_jax.train import data_setup, loop, run_info
+from delightmono_jax.train.enhancer import train_sci
 from delightmono_jax.train.final_eval import evaluate_test_split
+from delightmono_jax.weights import enhancer_file
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "accuracy"
@@ -79,6 +82,10 @@ def _pilot_rows(offsets_and_rates) -> tuple[Row, ...]:
 # (4.3 epochs of the 1408 training snippets), lr 1e-4 times 0.3 after 3 epochs (step 1056).
 COMPARISON = ("train.pose_source=ground_truth", "data.frame_offsets=(0,-1,1)", "train.max_steps=1500",
               "train.validate_every=250", "optim.learning_rate=1e-4", "optim.decay_every_epochs=3")
+ENHANCEMENTS = ("enhance_clahe", "enhance_lime", "enhance_sci")
+# SCI's illumination network, trained once per study on the study's training frames at the budget's resolution
+# (`delightmono train-enhancer` with these settings), then frozen for every seed of the row
+SCI_TRAINING = {"steps": 500, "batch_size": 4, "seed": 0}
 ABLATIONS = ("ablation_no_pe_reflectance", "ablation_no_degradation", "ablation_no_reconstruction",
              "ablation_no_ratio")
 
@@ -87,6 +94,8 @@ STUDIES = {
                   (0, 1), COMPARISON, "the Monodepth2 baseline against DeLightMono (the paper's Tables 2 and 3)"),
     "ablations": Study(NOISELESS, tuple(Row(name, f"{name}.py") for name in ABLATIONS), (0,), COMPARISON,
                        "the paper's Table 3: the full model with one of its four terms off"),
+    "enhancement": Study(NOISELESS, tuple(Row(name, f"{name}.py") for name in ENHANCEMENTS), (0, 1), COMPARISON,
+                         "the paper's Table 1: the Monodepth2 baseline on frames enhanced by CLAHE, LIME or SCI"),
     "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
                          "the baseline on the preset's noisy frames: does it learn at all?"),
     "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),
@@ -103,6 +112,23 @@ def study_data(data: dict) -> str:
   out = data_setup.cache_dir() / "study" / name
   return str(render_dataset(out, preset=data["preset"], seed=data["seed"], split_margin=data["split_margin"],
                             progress=True, reuse=True, **fields))
+
+
+def sci_enhancer(cfg: config_lib.Config, data: str, folder: pathlib.Path) -> tuple[str, dict]:
+  """The study's SCI file (``folder/sci_enhancer.npz``), trained on ``data``'s training frames if it is not there
+  yet -> (its path, its meta)."""
+  out = folder / "sci_enhancer.npz"
+  if not out.is_file():
+    dataset = build_dataset("synthetic", data, "train", cfg.data.height, cfg.data.width, frame_offsets=(0,),
+                            ground_truth=False)
+    started = time.perf_counter()
+    variables, losses = train_sci(dataset, **SCI_TRAINING)
+    folder.mkdir(parents=True, exist_ok=True)
+    enhancer_file.save(out, variables, {"method": "sci", "data": data, "split": "train", "frames": len(dataset),
+                                        "height": cfg.data.height, "width": cfg.data.width, **SCI_TRAINING,
+                                        "loss_first": losses[0], "loss_last50": float(np.mean(losses[-50:])),
+                                        "wall_seconds": time.perf_counter() - started})
+  return str(out), enhancer_file.load(out)[1]
 
 
 def row_config(study: Study, row: Row, seed: int) -> config_lib.Config:
@@ -147,6 +173,10 @@ def run_row(name: str, study: Study, row: Row, seed: int, data: str, results=RES
     print(f"{out.relative_to(results.parent)} exists: kept")
     return out
   cfg = row_config(study, row, seed)
+  enhancer = None
+  if cfg.data.enhance == "sci":
+    path, enhancer = sci_enhancer(cfg, data, runs / name)
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, sci_weights=path))
   workdir = runs / name / f"{row.name}-seed{seed}"
   resume = (workdir / "checkpoints").is_dir() and any(p.name.isdigit() for p in (workdir / "checkpoints").iterdir())
   print(f"\n== {name}/{row.name} seed {seed} ({'resuming' if resume else 'new'}) in {workdir}")
@@ -167,7 +197,7 @@ def run_row(name: str, study: Study, row: Row, seed: int, data: str, results=RES
             "machine": machine(), "steps": int(jax.device_get(result.state.step)),
             "wall_seconds": {"training": wall, "test_evaluation": eval_seconds},
             "skipped_steps": result.skipped_steps, "learning_curve": validations, "training_losses": losses,
-            "test": report}
+            **({"sci_enhancer": enhancer} if enhancer else {}), "test": report}
   export.write_json(out, record)
   print(f"wrote {out}")
   return out

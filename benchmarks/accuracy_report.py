@@ -147,11 +147,23 @@ def qualitative_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path, fr
   return True
 
 
+def enhancement_table(rows: dict) -> str:
+  """The paper's Table 1: Abs Rel, Sq Rel, δ<1.25, δ<1.25² overall and in the darkest quarter, per method."""
+  columns = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("a1", "δ<1.25"), ("a2", "δ<1.25²"))
+  lines = ["| method | seeds | " + " | ".join(t for _, t in columns) + " | "
+           + " | ".join(f"{t} (darkest)" for _, t in columns) + " |", "|" + " --- |" * (2 + 2 * len(columns))]
+  for name, runs in rows.items():
+    method = {BASELINE: "Monodepth2", FULL: "DeLightMono"}.get(name, runs[0]["config"]["data"]["enhance"].upper())
+    cells = [_cell([pick(r)[k] for r in runs]) for pick in (overall, darkest) for k, _ in columns]
+    lines.append(f"| {method} | {len(runs)} | " + " | ".join(cells) + f" | <!-- {name} -->")
+  return "\n".join(lines)
+
+
 def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | None = None) -> str:
   rows = load_runs(folder)
   if not rows:
     return ""
-  if folder.name == "ablations":  # the table's first and last rows are the main study's
+  if folder.name in ("ablations", "enhancement"):  # the table's first and last rows are the main study's
     main = load_runs(folder.parent / "main")
     rows.update({name: main[name] for name in (BASELINE, FULL) if name in main})
   order = sorted(rows, key=lambda n: (n != BASELINE, n == FULL, n))
@@ -161,6 +173,8 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
           metrics_table(rows, reference, lambda r: darkest(r)), ""]
   if folder.name == "ablations":
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
+  if folder.name == "enhancement":
+    text += ["Enhancement baselines (the paper's Table 1 layout):", "", enhancement_table(rows), ""]
   quartile_figure(rows, reference, folder / "quartiles.png")
   curve_figure(rows, reference, folder / "curves.png")
   text += ["![abs_rel per illumination quartile](quartiles.png)", "", "![validation curves](curves.png)", ""]

@@ -21,6 +21,7 @@ COMMANDS = {
     "import-weights": ("delightmono_jax.weights.cli", "convert torchvision / Monodepth2 weights to a checkpoint"),
     "configs": ("delightmono_jax.configs_cli", "list the shipped configs (use one with --config NAME)"),
     "train": ("delightmono_jax.train.cli", "train a config (DeLightMono, the baseline or an ablation)"),
+    "train-enhancer": ("delightmono_jax.train.enhancer_cli", "train SCI's enhancement network (data.enhance=sci)"),
     "evaluate": ("delightmono_jax.eval.evaluate_cli", "score a checkpoint, or saved predictions, on a split under a protocol"),
     "predict": ("delightmono_jax.eval.predict_cli", "run a checkpoint over frames or a video; depth, maps, point clouds"),
     "plot": ("delightmono_jax.train.plot_cli", "PNGs of a run's losses and validation metrics over steps"),

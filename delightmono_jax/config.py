@@ -94,6 +94,16 @@ class DataConfig:
   num_workers: int = 0
   prefetch: int = 2
   protocol: str = ""                  # evaluation protocol preset; "": the dataset's (eval.protocols.protocol_for)
+  # image enhancement of every frame the networks see (data/enhance.py; the paper's Table 1 baselines):
+  # none | clahe (OpenCV on Lab's L) | lime (Guo et al. 2017, the sped-up solver) | sci (Ma et al. 2022, a file
+  # that `delightmono train-enhancer --method sci` writes)
+  enhance: str = "none"
+  clahe_clip_limit: float = 2.0
+  clahe_tiles: int = 8
+  lime_alpha: float = 0.15
+  lime_gamma: float = 0.8
+  lime_sigma: float = 2.0
+  sci_weights: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -278,6 +288,7 @@ def _multiple_of_32():
 def _rules() -> dict:
   """``section.field`` -> (check, what is allowed); a field without a rule: ints >= 0, floats finite."""
   from delightmono_jax.data.datasets import KINDS
+  from delightmono_jax.data.enhance import METHODS
   from delightmono_jax.data.synthetic.presets import PRESETS
   from delightmono_jax.eval import protocols
   from delightmono_jax.models.layers import DTYPES
@@ -319,6 +330,10 @@ def _rules() -> dict:
                              "distinct offsets including 0 (the target) and at least one source frame"),
       "data.prefetch": _at_least(1),
       "data.protocol": _one_of(("", *protocols.PRESETS)),
+      "data.enhance": _one_of(METHODS),
+      "data.clahe_clip_limit": (lambda v: v > 0, "> 0"), "data.clahe_tiles": _at_least(1),
+      "data.lime_alpha": _at_least(0.0), "data.lime_gamma": (lambda v: v > 0, "> 0"),
+      "data.lime_sigma": (lambda v: v > 0, "> 0"),
       "train.batch_size": _at_least(1), "train.epochs": _at_least(1), "train.log_every": _at_least(1),
       "train.keep_checkpoints": _at_least(1),
       "train.pose_source": _one_of(("network", "ground_truth")),

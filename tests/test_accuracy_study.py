@@ -63,3 +63,37 @@ def test_an_interrupted_study_run_resumes_writes_its_json_once_and_tables_follow
   abs_rel = record["test"]["depth"]["metrics"]["abs_rel"]
   assert np.isfinite(abs_rel) and f"| monodepth2_r18 | 1 | {abs_rel:.4f} |" in tables and "flat wall" in tables
   assert (results / "s" / "quartiles.png").stat().st_size > 0 and (results / "s" / "curves.png").is_file()
+
+
+def _record(row, enhance="none", abs_rel=0.1, seed=0):
+  metrics = {"abs_rel": abs_rel, "sq_rel": 1.0, "rmse": 10.0, "rmse_log": 0.1, "a1": 0.9, "a2": 0.99, "a3": 1.0}
+  return {"row": row, "seed": seed, "config": {"data": {"enhance": enhance}},
+          "test": {"depth": {"metrics": metrics},
+                   "illumination_strata": {"bins": [{"metrics": {**metrics, "abs_rel": 2 * abs_rel}}]}}}
+
+
+def test_the_enhancement_table_has_the_paper_s_table_1_rows_and_columns():
+  rows = {"monodepth2_r18": [_record("monodepth2_r18", abs_rel=0.10, seed=s) for s in (0, 1)],
+          "enhance_clahe": [_record("enhance_clahe", "clahe", 0.09)],
+          "delightmono_r18": [_record("delightmono_r18", abs_rel=0.2)]}
+  lines = accuracy_report.enhancement_table(rows).splitlines()
+  assert lines[0].startswith("| method | seeds | Abs Rel | Sq Rel | δ<1.25 | δ<1.25² | Abs Rel (darkest)")
+  assert lines[2].startswith("| Monodepth2 | 2 | 0.1000 ± 0.0000 |")
+  assert lines[3].startswith("| CLAHE | 1 | 0.0900 | 1.0000 | 0.9000 | 0.9900 | 0.1800 |")
+  assert lines[4].startswith("| DeLightMono | 1 | 0.2000 |")
+
+
+def test_the_sci_row_trains_its_enhancer_once_per_study(dataset, tmp_path, monkeypatch):
+  from delightmono_jax.models import sci
+  from delightmono_jax.train.enhancer import estimator_variables
+  calls = []
+
+  def fake_training(data, **settings):
+    calls.append(settings)
+    return estimator_variables(sci.init_sci(0, data.height, data.width)), [2.0, 1.0]
+
+  monkeypatch.setattr(accuracy, "train_sci", fake_training)
+  cfg = accuracy.row_config(_study(), accuracy.Row("enhance_sci", "enhance_sci.py"), 0)
+  path, meta = accuracy.sci_enhancer(cfg, dataset, tmp_path / "s")
+  assert calls == [accuracy.SCI_TRAINING] and meta["height"] == 32 and meta["loss_first"] == 2.0
+  assert accuracy.sci_enhancer(cfg, dataset, tmp_path / "s") == (path, meta) and len(calls) == 1

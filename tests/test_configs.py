@@ -37,13 +37,26 @@ def test_ablations_differ_from_the_full_model_only_in_their_switch():
         {k: v for k, v in full.items() if k not in ("loss", "name")}
 
 
+@pytest.mark.parametrize("method", ["clahe", "lime", "sci"])
+def test_enhancement_rows_are_the_baseline_with_one_switch(method):
+  """The paper's Table 1 rows: Monodepth2 with data.enhance (and that method's own parameters) changed, nothing else."""
+  base = config_lib.to_dict(config_lib.load_config(str(CONFIGS / "monodepth2_r18.py")))
+  cfg = config_lib.to_dict(config_lib.load_config(str(CONFIGS / f"enhance_{method}.py")))
+  assert cfg["data"]["enhance"] == method
+  changed = {k for k in base["data"] if base["data"][k] != cfg["data"][k]}
+  assert changed <= {"enhance"} | {k for k in base["data"] if k.startswith(f"{method}_")}
+  assert {k: v for k, v in cfg.items() if k not in ("data", "name")} == \
+      {k: v for k, v in base.items() if k not in ("data", "name")}
+
+
 def test_the_paper_s_file_states_the_defaults_and_the_others_start_from_it():
   """delightmono_r18.py spells out the paper's values; they are the defaults of config.py, so that results recorded
   with either are the same experiment. Every other shipped config is built on it (config.from_file)."""
   assert config_lib.from_file("delightmono_r18") == config_lib.Config(name="delightmono_r18")
   for path in CONFIGS.glob("*.py"):
     if path.stem not in ("__init__", "delightmono_r18"):
-      assert 'config.from_file("delightmono_r18")' in path.read_text(), path.name
+      base = "monodepth2_r18" if path.stem.startswith("enhance_") else "delightmono_r18"
+      assert f'config.from_file("{base}")' in path.read_text(), path.name
   unresolved = config_lib.from_file("quickstart")
   assert unresolved.model.max_depth == 0.0 and config_lib.load_config("quickstart").model.max_depth == 100.0
 

@@ -29,6 +29,7 @@ from delightmono_jax.data import splits
 from delightmono_jax.data.splits import Sample
 
 _log = logging.getLogger(__name__)
+ENHANCED_CACHE_BYTES = 2 << 30
 _MIRROR = np.diag([-1.0, 1.0, 1.0, 1.0]).astype(np.float32)
 
 
@@ -46,6 +47,8 @@ class FrameSequenceDataset:
     self.augment, self.ground_truth, self.skip_bad = bool(augment), bool(ground_truth), bool(skip_bad)
     self.poses = bool(poses)   # pose_gt in every item, ground truth or not (training on the dataset's poses)
     self.skipped: list[str] = []
+    self.enhancer = None   # data/enhance.Enhancer (see enhance_with)
+    self._enhanced: dict[tuple, np.ndarray] = {}
     self._sizes: dict[str, tuple[int, int]] = {}
     self.samples = [s for s in samples if self._frames_exist(s)]
     if self.skipped:
@@ -98,6 +101,14 @@ class FrameSequenceDataset:
       self._sizes[sequence] = self.read_frame(sequence, first.frame, first.side, first.where()).shape[:2]
     return self._sizes[sequence]
 
+  def enhance_with(self, enhancer) -> "FrameSequenceDataset":
+    """Every frame enhanced by ``enhancer`` (``data.enhance.from_config``'s; None: none) after the crop and resize,
+    before augmentation; each frame is enhanced once and kept (uint8 at the dataset's resolution, up to
+    ``ENHANCED_CACHE_BYTES``)."""
+    self.enhancer = enhancer
+    self._enhanced = {}
+    return self
+
   # --- the contract ---------------------------------------------------------------------------------------
   def __len__(self) -> int:
     return len(self.samples)
@@ -122,6 +133,8 @@ class FrameSequenceDataset:
     cropped_hw = frames.shape[1:3]
     k = intrinsics.resize_intrinsics(k, cropped_hw, (self.height, self.width))
     frames = np.stack([image_io.resize(f, self.height, self.width) for f in frames])
+    if self.enhancer is not None:
+      frames = self._enhance(s, frames)
     fov_item = (np.ones((self.height, self.width), bool) if fov is None
                 else image_io.resize_mask(fov, self.height, self.width))
     item = {"K": k, "fov_mask": fov_item.astype(np.uint8)[..., None], "index": np.int64(index)}
@@ -169,6 +182,14 @@ class FrameSequenceDataset:
                          f"{expected[0]}x{expected[1]} frames")
       frames.append(frame)
     return np.stack(frames)
+
+  def _enhance(self, s: Sample, frames: np.ndarray) -> np.ndarray:
+    keys = [(s.sequence, s.frame + o, s.side) for o in self.frame_offsets]
+    missing = [i for i, key in enumerate(keys) if key not in self._enhanced]
+    fresh = dict(zip((keys[i] for i in missing), self.enhancer(frames[missing]))) if missing else {}
+    if len(self._enhanced) * frames[0].nbytes < ENHANCED_CACHE_BYTES:
+      self._enhanced.update(fresh)
+    return np.stack([fresh[key] if key in fresh else self._enhanced[key] for key in keys])
 
   def _ground_truth(self, s: Sample, frame_hw, fov) -> dict:
     gt = dict(self.ground_truth_of(s))

@@ -7,6 +7,7 @@ scripts load and ``delightmono import-weights --monodepth2-dir`` reads back.
 """
 import argparse
 import pathlib
+import sys
 
 from delightmono_jax.eval import jax_export
 from delightmono_jax.train.checkpoint import restore_for_inference
@@ -44,6 +45,10 @@ def export_monodepth2(cfg, variables, out) -> list[pathlib.Path]:
 
 def run(args) -> int:
   cfg, variables = restore_for_inference(args.checkpoint)
+  if cfg.data.enhance != "none":
+    print(f"note: this model was trained on frames enhanced by data.enhance={cfg.data.enhance!r}, which the exported "
+          "files do not include: enhance its input frames the same way (delightmono_jax.data.enhance)",
+          file=sys.stderr)
   if args.format == "monodepth2":
     paths = export_monodepth2(cfg, variables, args.out)
     print(f"wrote {', '.join(str(p) for p in paths)} (Monodepth2 layout, ResNet-{cfg.model.depth_layers} depth, "

@@ -13,6 +13,7 @@ import numpy as np
 
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
+from delightmono_jax.data import enhance
 from delightmono_jax.models import delightmono
 from delightmono_jax.ops.flip_tta import post_process_disparity
 from delightmono_jax.ops.images import to_float
@@ -110,28 +111,38 @@ def check_variables(networks, variables, height: int, width: int, source: str = 
 
 
 def make_predictor(cfg, variables, source: str = "variables", outputs=OUTPUTS, flip_tta: bool = False) -> InferenceFn:
-  """Config + variables -> ``predict(images [B, H, W, 3]) -> dict of numpy arrays`` (see :func:`inference_fn`)."""
+  """Config + variables -> ``predict(images [B, H, W, 3]) -> dict of numpy arrays`` (see :func:`inference_fn`); the
+  images are enhanced first as the config's ``data.enhance`` says (``data/enhance.py``), as in training."""
   cfg = config_lib.resolve(cfg)
   networks = models.build_networks(cfg.model)
   check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
   apply = inference_fn(networks, cfg.model, outputs, flip_tta)
   device_variables = jax.device_put(variables)
+  enhancer = enhance.from_config(cfg.data)
 
   def predict(images):
-    return jax.device_get(apply(device_variables, images))
+    return jax.device_get(apply(device_variables, images if enhancer is None else enhancer(images)))
 
   return predict
 
 
 def make_pose_predictor(cfg, variables, source: str = "variables", check: bool = True) -> PoseFn:
   """Config + variables -> ``predict_pose(pairs [B, H, W, 6]) -> rel [B, 4, 4]`` numpy (see :func:`pose_fn`);
-  ``check=False`` when :func:`make_predictor` has already checked the same variables."""
+  ``check=False`` when :func:`make_predictor` has already checked the same variables. Both frames of a pair are
+  enhanced as the config says."""
   networks = models.build_networks(cfg.model)
   if check:
     check_variables(networks, variables, cfg.data.height, cfg.data.width, source)
   apply = pose_fn(networks)
   device_variables = jax.device_put(variables)
-  return lambda pairs: np.asarray(jax.device_get(apply(device_variables, pairs)))
+  enhancer = enhance.from_config(cfg.data)
+
+  def predict_pose(pairs):
+    if enhancer is not None:
+      pairs = np.concatenate([enhancer(pairs[..., :3]), enhancer(pairs[..., 3:])], axis=-1)
+    return np.asarray(jax.device_get(apply(device_variables, pairs)))
+
+  return predict_pose
 
 
 def _restore(checkpoint: str):

@@ -4,6 +4,7 @@ import pathlib
 import sys
 
 from delightmono_jax.data import build_dataset
+from delightmono_jax.data import enhance
 from delightmono_jax.errors import UserError
 
 
@@ -61,6 +62,8 @@ def split_exists(path: str, split: str) -> bool:
 
 
 def make_dataset(cfg, path: str, split: str, augment: bool):
-  return build_dataset(cfg.data.dataset, path, split, cfg.data.height, cfg.data.width,
-                       frame_offsets=tuple(cfg.data.frame_offsets), augment=augment,
-                       **({"poses": True} if cfg.train.pose_source == "ground_truth" else {}))
+  """The config's dataset of ``split``, its frames enhanced as ``data.enhance`` says."""
+  dataset = build_dataset(cfg.data.dataset, path, split, cfg.data.height, cfg.data.width,
+                          frame_offsets=tuple(cfg.data.frame_offsets), augment=augment,
+                          **({"poses": True} if cfg.train.pose_source == "ground_truth" else {}))
+  return dataset.enhance_with(enhance.from_config(cfg.data))
