@@ -6,6 +6,7 @@ and in the darkest quarter of ground-truth illumination; the ablation table in t
 and max), ``curves.png`` (validation abs_rel against steps) and, where the runs' checkpoints are still on disk,
 ``qualitative.png`` (test frames: input | ground-truth depth | baseline | DeLightMono | R | L).
 """
+import dataclasses
 import json
 import pathlib
 
@@ -147,6 +148,53 @@ def qualitative_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path, fr
   return True
 
 
+def _error_tile(depth, gt) -> np.ndarray:
+  """abs_rel per pixel after the protocol's median scaling, 0 (black) to 0.5 (white), BGR uint8 at the model's
+  resolution (``depth``'s; the ground truth resized to it, nearest)."""
+  import cv2
+  gt = cv2.resize(gt, depth.shape[::-1], interpolation=cv2.INTER_NEAREST)
+  valid = gt > 0
+  depth = depth * np.median(gt[valid]) / np.median(depth[valid])
+  error = np.where(valid, np.abs(depth - gt) / np.maximum(gt, 1e-6), 0.0)
+  return np.repeat(np.round(255 * np.clip(error / 0.5, 0, 1)).astype(np.uint8)[..., None], 3, -1)
+
+
+def enhancement_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path) -> bool:
+  """The darkest test frame (lowest mean ground-truth illumination) as each row's depth net sees it (raw, CLAHE,
+  LIME, SCI), and below it that row's seed-0 abs_rel map (black 0, white 0.5; grey where its checkpoint is not on
+  disk); False when no checkpoint is."""
+  import cv2
+  from delightmono_jax import config as config_lib
+  from delightmono_jax.data import build_dataset, enhance
+  from delightmono_jax.eval.export import to_bgr8
+  from delightmono_jax.eval.inference import load_predictor
+  workdirs = {"none": runs_dir / "main" / f"{BASELINE}-seed0",
+              **{m: runs_dir / "enhancement" / f"enhance_{m}-seed0" for m in ("clahe", "lime", "sci")}}
+  present = {m: w for m, w in workdirs.items() if (w / "checkpoints").is_dir()}
+  if not present:
+    return False
+  cfg, _ = load_predictor(str(next(iter(present.values()))), outputs=("depth",))
+  height, width = cfg.data.height, cfg.data.width
+  dataset = build_dataset("synthetic", data, "test", height, width, frame_offsets=(0,), ground_truth=True)
+  darkest_index = min(range(len(dataset)), key=lambda i: float(np.mean(dataset[i]["illumination_gt"])))
+  sample = dataset.sample(darkest_index, uint8=True)
+  frame, gt = sample["images"][:1], np.asarray(sample["depth_gt"])
+  sci_file = runs_dir / "enhancement" / "sci_enhancer.npz"
+  top, bottom = [], []
+  for method, workdir in workdirs.items():
+    data_cfg = dataclasses.replace(config_lib.DataConfig(), enhance=method, sci_weights=str(sci_file))
+    seen = (frame if method == "none" else enhance.from_config(data_cfg)(frame)
+            if method != "sci" or sci_file.is_file() else None)
+    top.append(np.full((height, width, 3), 128, np.uint8) if seen is None else to_bgr8(seen[0] / 255.0))
+    if method in present:
+      depth = load_predictor(str(workdir), outputs=("depth",))[1](frame)["depth"][0, ..., 0]
+      bottom.append(_error_tile(depth, gt))
+    else:
+      bottom.append(np.full((height, width, 3), 128, np.uint8))
+  cv2.imwrite(str(path), np.concatenate([np.concatenate(top, 1), np.concatenate(bottom, 1)], 0))
+  return True
+
+
 def enhancement_table(rows: dict) -> str:
   """The paper's Table 1: Abs Rel, Sq Rel, δ<1.25, δ<1.25² overall and in the darkest quarter, per method."""
   columns = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("a1", "δ<1.25"), ("a2", "δ<1.25²"))
@@ -175,6 +223,9 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
   if folder.name == "enhancement":
     text += ["Enhancement baselines (the paper's Table 1 layout):", "", enhancement_table(rows), ""]
+    if runs_dir is not None and enhancement_figure(runs_dir, reference["data"]["path"], folder / "dark_frame.png"):
+      text += ["The darkest test frame as each row sees it (raw, CLAHE, LIME, SCI) and its abs_rel map "
+               "(black 0, white 0.5):", "", "![the darkest test frame under each enhancement](dark_frame.png)", ""]
   quartile_figure(rows, reference, folder / "quartiles.png")
   curve_figure(rows, reference, folder / "curves.png")
   text += ["![abs_rel per illumination quartile](quartiles.png)", "", "![validation curves](curves.png)", ""]

@@ -1,6 +1,7 @@
 """benchmarks/accuracy.py end to end on a tiny dataset: a run's JSON, its exact resume, the flat-wall row, tables."""
 import json
 
+import cv2
 import numpy as np
 import pytest
 
@@ -63,6 +64,15 @@ def test_an_interrupted_study_run_resumes_writes_its_json_once_and_tables_follow
   abs_rel = record["test"]["depth"]["metrics"]["abs_rel"]
   assert np.isfinite(abs_rel) and f"| monodepth2_r18 | 1 | {abs_rel:.4f} |" in tables and "flat wall" in tables
   assert (results / "s" / "quartiles.png").stat().st_size > 0 and (results / "s" / "curves.png").is_file()
+  # the enhancement study's figure: the baseline's error map, the other rows' enhanced frames without checkpoints
+  (runs / "main").mkdir()
+  (runs / "main" / "monodepth2_r18-seed0").symlink_to(runs / "s" / "monodepth2_r18-seed0")
+  figure = tmp_path / "dark.png"
+  assert accuracy_report.enhancement_figure(runs, dataset, figure)
+  image = cv2.imread(str(figure))
+  assert image.shape == (64, 128, 3)
+  assert image[32:, 96:].std() == 0 and image[:32, 96:].std() == 0      # SCI: no file, no checkpoint: grey
+  assert image[:32, 32:64].std() > 0                                     # CLAHE needs no checkpoint
 
 
 def _record(row, enhance="none", abs_rel=0.1, seed=0):
