@@ -96,6 +96,12 @@ STUDIES = {
                        "the paper's Table 3: the full model with one of its four terms off"),
     "enhancement": Study(NOISELESS, tuple(Row(name, f"{name}.py") for name in ENHANCEMENTS), (0, 1), COMPARISON,
                          "the paper's Table 1: the Monodepth2 baseline on frames enhanced by CLAHE, LIME or SCI"),
+    "diagnosis": Study(NOISELESS, (Row("delightmono_wdg0.1", "delightmono_r18.py", ("loss.w_degradation=0.1",)),
+                                   Row("delightmono_wdg0.01", "delightmono_r18.py", ("loss.w_degradation=0.01",)),
+                                   Row("delightmono_dg_finest", "delightmono_r18.py",
+                                       ("loss.degradation_scales=finest",))), (0,), COMPARISON,
+                       "why DeLightMono collapses here (RESULTS.md): the full model with L_dg weighted down, or on the "
+                       "finest scale only"),
     "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
                          "the baseline on the preset's noisy frames: does it learn at all?"),
     "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),

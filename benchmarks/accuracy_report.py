@@ -211,7 +211,7 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
   rows = load_runs(folder)
   if not rows:
     return ""
-  if folder.name in ("ablations", "enhancement"):  # the table's first and last rows are the main study's
+  if folder.name in ("ablations", "enhancement", "diagnosis"):  # the first and last rows are the main study's
     main = load_runs(folder.parent / "main")
     rows.update({name: main[name] for name in (BASELINE, FULL) if name in main})
   order = sorted(rows, key=lambda n: (n != BASELINE, n == FULL, n))
