@@ -23,7 +23,7 @@ class Enhancer:
   def __call__(self, frames: np.ndarray) -> np.ndarray:
     frames = np.asarray(frames)
     if frames.dtype != np.uint8:
-      frames = np.round(np.clip(frames, 0.0, 1.0) * 255.0).astype(np.uint8)
+      frames = _to_uint8(frames)
     if frames.shape[-1] != 3:
       raise ValueError(f"enhance ({self.method}): expected RGB frames [..., H, W, 3], got shape {frames.shape}")
     flat = frames.reshape(-1, *frames.shape[-3:])

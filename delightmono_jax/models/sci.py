@@ -89,7 +89,7 @@ def init_sci(seed: int, height: int, width: int) -> dict:
   """SCI's initial variables (``params`` and ``batch_stats``, with estimator and calibrator subtrees; the same for
   any number of stages, which share them), drawn with numpy's generator of ``seed`` as SCI's ``weights_init``:
   kernels N(0, 0.02), biases 0, batch-norm scales N(1, 0.02); running statistics 0 and 1. (Drawing them in numpy
-  keeps XLA from compiling a random-number program for a network this small, which takes longer than training.)"""
+  spares compiling a random-number program: about 40 s here, on a busy CPU, for this 6k-parameter network.)"""
   shapes = jax.eval_shape(lambda: SCI(stages=1).init(jax.random.key(0), jnp.zeros((1, height, width, 3))))
   rng = np.random.default_rng(seed)
 
