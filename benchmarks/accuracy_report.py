@@ -201,7 +201,8 @@ def enhancement_table(rows: dict) -> str:
   lines = ["| method | seeds | " + " | ".join(t for _, t in columns) + " | "
            + " | ".join(f"{t} (darkest)" for _, t in columns) + " |", "|" + " --- |" * (2 + 2 * len(columns))]
   for name, runs in rows.items():
-    method = {BASELINE: "Monodepth2", FULL: "DeLightMono"}.get(name, runs[0]["config"]["data"]["enhance"].upper())
+    named = {BASELINE: "Monodepth2", FULL: "DeLightMono"}   # the main study's JSONs predate data.enhance
+    method = named[name] if name in named else runs[0]["config"]["data"]["enhance"].upper()
     cells = [_cell([pick(r)[k] for r in runs]) for pick in (overall, darkest) for k, _ in columns]
     lines.append(f"| {method} | {len(runs)} | " + " | ".join(cells) + f" | <!-- {name} -->")
   return "\n".join(lines)

@@ -75,9 +75,10 @@ def test_an_interrupted_study_run_resumes_writes_its_json_once_and_tables_follow
   assert image[:32, 32:64].std() > 0                                     # CLAHE needs no checkpoint
 
 
-def _record(row, enhance="none", abs_rel=0.1, seed=0):
+def _record(row, enhance=None, abs_rel=0.1, seed=0):
+  """A run's JSON; enhance None: one written before data.enhance existed, as the main study's are."""
   metrics = {"abs_rel": abs_rel, "sq_rel": 1.0, "rmse": 10.0, "rmse_log": 0.1, "a1": 0.9, "a2": 0.99, "a3": 1.0}
-  return {"row": row, "seed": seed, "config": {"data": {"enhance": enhance}},
+  return {"row": row, "seed": seed, "config": {"data": {} if enhance is None else {"enhance": enhance}},
           "test": {"depth": {"metrics": metrics},
                    "illumination_strata": {"bins": [{"metrics": {**metrics, "abs_rel": 2 * abs_rel}}]}}}
 
