@@ -4,7 +4,7 @@ the decomposition next to the renderer's ground truth.
 On ``--frames`` evenly spaced snippets of a split (no augmentation), with the checkpoint's config and the networks
 in training mode (as the step sees them):
 - every enabled term's value and the norm of its gradient on each parameter group (the routed gradients the train
-  step applies: ``train.step.loss_and_aux``, one ``jax.grad`` per term);
+  step applies: ``train.step.loss_and_aux``, one compiled ``jax.grad`` run once per term);
 - the light field's theta and centre (mean and spread over the frames), and the Pearson correlation of L, of
   L * A and of R with the ground-truth illumination and albedo (grey, valid pixels);
 - ``--out PNG``: one row per frame: input | R | L | attenuation A | R L A | the degraded input | gt albedo |
@@ -20,6 +20,7 @@ import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
@@ -70,24 +71,33 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
   params = {g: v["params"] for g, v in variables.items()}
   stats = {g: v["batch_stats"] for g, v in variables.items() if "batch_stats" in v}
   rng = jax.random.PRNGKey(0)
-  terms = loss_and_aux(params, stats, batch, rng, networks, cfg)[1][0]
+  names = list(jax.eval_shape(lambda p: loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0], params))
+  weights = np.array([getattr(cfg.loss, f"w_{n}") for n in names], np.float32)
+
+  @jax.jit
+  def values_and_group_norms(params, selection):
+    """The terms, and the norm per group of the gradient of ``sum(selection * terms)``: one compiled program,
+    run once per term with a one-hot ``selection`` (0 x a finite term contributes exact zeros)."""
+    def selected(p):
+      values = loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0]
+      return jnp.sum(selection * jnp.stack([values[n] for n in names])), values
+    grads, values = jax.grad(selected, has_aux=True)(params)
+    return values, jnp.stack([optax.tree.norm(grads[g]) for g in models.GROUPS])
+
   print(f"{name}: {frames} snippets of split {split!r}; term values and the norms of their "
         "routed gradients per group (weighted as in the loss)")
   print(f"| term | value | weight | {' | '.join(models.GROUPS)} |")
   print("| --- | --- | --- |" + " --- |" * len(models.GROUPS))
-  for name in terms:
-    weight = getattr(cfg.loss, f"w_{name}")
-    grads = jax.grad(lambda p, n=name: weight * loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0][n])(params)
-    norms = [float(jnp.sqrt(sum(jnp.sum(x.astype(jnp.float32) ** 2) for x in jax.tree.leaves(grads[g]))))
-             for g in models.GROUPS]
-    print(f"| {name} | {float(terms[name]):.5f} | {weight:g} | " + " | ".join(f"{n:.3e}" for n in norms) + " |")
+  for i, term in enumerate(names):
+    values, norms = values_and_group_norms(params, weights * np.eye(len(names), dtype=np.float32)[i])
+    print(f"| {term} | {float(values[term]):.5f} | {weights[i]:g} | " + " | ".join(f"{n:.3e}" for n in norms) + " |")
 
   needs = delightmono.Needs.for_training(cfg)
   if not needs.light:
     return
   needs = dataclasses.replace(needs, degradation=delightmono.Degradation.from_loss(cfg.loss))  # L_dg's input, shown
-  outputs, _ = delightmono.forward(networks, cfg.model, variables, batch["images_aug"], False, needs,
-                                   fov=field_of_view(batch))
+  run = jax.jit(lambda v, images, fov: delightmono.forward(networks, cfg.model, v, images, False, needs, fov=fov))
+  outputs, _ = run(variables, batch["images_aug"], field_of_view(batch))
   theta, center = np.asarray(outputs["theta"]), np.asarray(outputs["center"])
   print(f"light field: theta {theta.mean():.3f} +- {theta.std():.3f}, centre x {center[:, 0].mean():.3f} +- "
         f"{center[:, 0].std():.3f}, y {center[:, 1].mean():.3f} +- {center[:, 1].std():.3f}")

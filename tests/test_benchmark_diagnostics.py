@@ -1,4 +1,6 @@
-"""The diagnostics behind the accuracy study's settings and findings, on tiny data: what they measure holds."""
+"""The diagnostics behind the accuracy study's settings and findings, on tiny data: what they measure holds. The
+trainings and gradients run on the tiny stand-in networks (``models.build_networks`` patched): the diagnostics'
+logic does not depend on the networks, and compiling the real ones' steps took minutes."""
 import dataclasses
 import pathlib
 
@@ -10,12 +12,18 @@ from benchmarks import ird_diagnostics, learnability, photometric_signal
 from delightmono_jax import config, models
 from delightmono_jax.data.synthetic import render_dataset
 from tests.test_train_routing import PAPER_GROUP_TERMS
+from tests.tiny_networks import tiny_networks
 
 
 @pytest.fixture(scope="module")
 def render(tmp_path_factory):
   return str(render_dataset(tmp_path_factory.mktemp("render") / "tiny", "tiny", seed=1, sequences=3, frames=8,
                             height=64, width=64, split_margin=2, shot_noise=0.0, read_noise=0.0))
+
+
+@pytest.fixture
+def tiny_networks_everywhere(monkeypatch):
+  monkeypatch.setattr(models, "build_networks", lambda model_cfg: tiny_networks(tuple(model_cfg.scales)))
 
 
 def test_the_true_depth_explains_the_frames_better_than_a_flat_wall(render):
@@ -25,7 +33,7 @@ def test_the_true_depth_explains_the_frames_better_than_a_flat_wall(render):
 
 
 @pytest.mark.slow
-def test_learnability_trains_each_network_against_the_other_s_ground_truth(render, capsys):
+def test_learnability_trains_each_network_against_the_other_s_ground_truth(render, tiny_networks_everywhere, capsys):
   for learn in ("depth", "pose"):
     learnability.main(["--learn", learn, "--data", render, "--steps", "2", "--every", "2", "--height", "64",
                        "--width", "64"])
@@ -34,7 +42,7 @@ def test_learnability_trains_each_network_against_the_other_s_ground_truth(rende
 
 
 @pytest.mark.slow
-def test_ird_diagnostics_routes_each_term_to_its_groups_and_draws_the_panel(render, capsys):
+def test_ird_diagnostics_routes_each_term_to_its_groups_and_draws_the_panel(render, tiny_networks_everywhere, capsys):
   cfg = config.Config()
   cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, height=32, width=32))
   variables = models.init_variables(models.build_networks(cfg.model), jax.random.key(0), 32, 32)
