@@ -78,12 +78,13 @@ def test_reflectance_net_layout():
 def test_reflectance_replicate_padding_keeps_constant_images_constant():
   # With replicate padding every conv sees the same neighbourhood everywhere on a constant image; zero padding
   # would make the border differ.
-  net = models.ReflectanceNet(channels=8, num_layers=2)
+  # 64 channels: with 8, some draws leave every ReLU dead and the net a constant 0.5, which passes vacuously
+  net = models.ReflectanceNet(channels=64, num_layers=2)
   x = jnp.full((1, 16, 16, 3), 0.3)
   variables = net.init(jax.random.key(1), x)
   out = net.apply(variables, x)
   np.testing.assert_allclose(out, jnp.broadcast_to(out[:, :1, :1], out.shape), rtol=1e-6, atol=1e-6)
-  assert float(out.min()) > 0 and float(out.max()) < 1
+  assert float(out.min()) > 0 and float(out.max()) < 1 and float(jnp.abs(out - 0.5).max()) > 1e-4
   # the max over channels is an input: two images with equal means but different maxima differ
   y = jnp.concatenate([jnp.full((1, 16, 16, 1), 0.9), jnp.full((1, 16, 16, 2), 0.0)], -1)
   z = jnp.full((1, 16, 16, 3), 0.3)
