@@ -159,10 +159,11 @@ def _error_tile(depth, gt) -> np.ndarray:
   return np.repeat(np.round(255 * np.clip(error / 0.5, 0, 1)).astype(np.uint8)[..., None], 3, -1)
 
 
-def enhancement_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path) -> bool:
+def enhancement_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path, finished: set[str]) -> bool:
   """The darkest test frame (lowest mean ground-truth illumination) as each row's depth net sees it (raw, CLAHE,
   LIME, SCI), and below it that row's seed-0 abs_rel map (black 0, white 0.5; grey where its checkpoint is not on
-  disk); False when no checkpoint is."""
+  disk or its seed-0 run is not among the ``finished`` rows, so a run in progress is never drawn); False when no
+  map is."""
   import cv2
   from delightmono_jax import config as config_lib
   from delightmono_jax.data import build_dataset, enhance
@@ -170,7 +171,8 @@ def enhancement_figure(runs_dir: pathlib.Path, data: str, path: pathlib.Path) ->
   from delightmono_jax.eval.inference import load_predictor
   workdirs = {"none": runs_dir / "main" / f"{BASELINE}-seed0",
               **{m: runs_dir / "enhancement" / f"enhance_{m}-seed0" for m in ("clahe", "lime", "sci")}}
-  present = {m: w for m, w in workdirs.items() if (w / "checkpoints").is_dir()}
+  present = {m: w for m, w in workdirs.items()
+             if (w / "checkpoints").is_dir() and w.name.removesuffix("-seed0") in finished}
   if not present:
     return False
   cfg, _ = load_predictor(str(next(iter(present.values()))), outputs=("depth",))
@@ -200,8 +202,8 @@ def enhancement_table(rows: dict) -> str:
   columns = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("a1", "δ<1.25"), ("a2", "δ<1.25²"))
   lines = ["| method | seeds | " + " | ".join(t for _, t in columns) + " | "
            + " | ".join(f"{t} (darkest)" for _, t in columns) + " |", "|" + " --- |" * (2 + 2 * len(columns))]
+  named = {BASELINE: "Monodepth2", FULL: "DeLightMono"}   # the main study's JSONs predate data.enhance
   for name, runs in rows.items():
-    named = {BASELINE: "Monodepth2", FULL: "DeLightMono"}   # the main study's JSONs predate data.enhance
     method = named[name] if name in named else runs[0]["config"]["data"]["enhance"].upper()
     cells = [_cell([pick(r)[k] for r in runs]) for pick in (overall, darkest) for k, _ in columns]
     lines.append(f"| {method} | {len(runs)} | " + " | ".join(cells) + f" | <!-- {name} -->")
@@ -224,7 +226,9 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
   if folder.name == "enhancement":
     text += ["Enhancement baselines (the paper's Table 1 layout):", "", enhancement_table(rows), ""]
-    if runs_dir is not None and enhancement_figure(runs_dir, reference["data"]["path"], folder / "dark_frame.png"):
+    finished = {name for name, runs in rows.items() if any(r["seed"] == 0 for r in runs)}
+    if runs_dir is not None and enhancement_figure(runs_dir, reference["data"]["path"], folder / "dark_frame.png",
+                                                   finished):
       text += ["The darkest test frame as each row sees it (raw, CLAHE, LIME, SCI) and its abs_rel map "
                "(black 0, white 0.5):", "", "![the darkest test frame under each enhancement](dark_frame.png)", ""]
   quartile_figure(rows, reference, folder / "quartiles.png")

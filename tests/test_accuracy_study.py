@@ -68,7 +68,8 @@ def test_an_interrupted_study_run_resumes_writes_its_json_once_and_tables_follow
   (runs / "main").mkdir()
   (runs / "main" / "monodepth2_r18-seed0").symlink_to(runs / "s" / "monodepth2_r18-seed0")
   figure = tmp_path / "dark.png"
-  assert accuracy_report.enhancement_figure(runs, dataset, figure)
+  assert not accuracy_report.enhancement_figure(runs, dataset, figure, finished=set())   # no finished run: no map
+  assert accuracy_report.enhancement_figure(runs, dataset, figure, finished={"monodepth2_r18"})
   image = cv2.imread(str(figure))
   assert image.shape == (64, 128, 3)
   assert image[32:, 96:].std() == 0 and image[:32, 96:].std() == 0      # SCI: no file, no checkpoint: grey
