@@ -20,6 +20,27 @@ def time_fn(fn, *args, repeats: int = 5, warmup: int = 1) -> float:
   return statistics.median(times)
 
 
+def alternating_times(fns: dict, rounds: int) -> tuple[dict, dict]:
+  """Wall and process CPU seconds of each of ``fns`` (name -> zero-argument step), one call of each per round and
+  the order rotated every round, so that a change of machine load affects all of them alike."""
+  times = {name: [] for name in fns}
+  cpu_times = {name: [] for name in fns}
+  names = list(fns)
+  for round_index in range(rounds):
+    shift = round_index % len(names)
+    for name in names[shift:] + names[:shift]:
+      cpu_start = time.process_time()
+      times[name].append(time_fn(fns[name], repeats=1, warmup=0))
+      cpu_times[name].append(time.process_time() - cpu_start)
+  return times, cpu_times
+
+
+def step_time_text(times: list) -> str:
+  """"1234.5 ms/step median (min ..., max ...)" of a list of seconds."""
+  return (f"{1e3 * statistics.median(times):8.1f} ms/step median (min {1e3 * min(times):.1f}, max "
+          f"{1e3 * max(times):.1f})")
+
+
 def compile_seconds(fn, *args) -> tuple[float, object]:
   """Lowers and compiles ``jax.jit(fn)`` for ``args``; returns (seconds, compiled)."""
   start = time.perf_counter()

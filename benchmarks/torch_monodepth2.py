@@ -189,9 +189,10 @@ def rot_from_axisangle(axisangle):
   return torch.stack([torch.stack(row, -1) for row in rows], -2)
 
 
-def transformation_from_parameters(axisangle, translation, invert=False):
-  """[B, 3], [B, 3] -> T [B, 4, 4] = [R | t]; ``invert``: R^T [I | -t], the inverse transform."""
-  rotation = rot_from_axisangle(axisangle)
+def transformation_from_parameters(axisangle, translation, invert=False, rodrigues=rot_from_axisangle):
+  """[B, 3], [B, 3] -> T [B, 4, 4] = [R | t]; ``invert``: R^T [I | -t], the inverse transform. ``rodrigues``:
+  axis-angle [B, 3] -> homogeneous rotation [B, 4, 4]."""
+  rotation = rodrigues(axisangle)
   if invert:
     rotation, translation = rotation.transpose(1, 2), -translation
   shift = torch.eye(4, dtype=translation.dtype, device=translation.device).repeat(len(translation), 1, 1)
@@ -251,6 +252,22 @@ def smoothness_loss(disp, image):
   return (grad_disp_x * torch.exp(-grad_image_x)).mean() + (grad_disp_y * torch.exp(-grad_image_y)).mean()
 
 
+def normalised_smoothness(disp, image):
+  """:func:`smoothness_loss` of the disparity divided by its mean per image (Monodepth2)."""
+  return smoothness_loss(disp / (disp.mean((2, 3), keepdim=True) + 1e-7), image)
+
+
+def min_reprojection(reprojection, identity, noise):
+  """Mean over pixels of the per-pixel minimum over the warped sources' errors ``reprojection [B, S, H, W]`` and,
+  for automasking, the unwarped sources' ``identity [B, S, H, W]`` plus ``1e-5 * noise`` (tie-breaking)."""
+  return torch.cat([identity + 1e-5 * noise, reprojection], 1).min(1).values.mean()
+
+
+def full_resolution_depth(disp, size):
+  """The depth of one scale's sigmoid disparity upsampled bilinearly to ``size`` (the losses' resolution)."""
+  return disp_to_depth(F.interpolate(disp, size=size, mode="bilinear", align_corners=False))
+
+
 # ----------------------------------------------------------------------------------------------- the step
 
 class Monodepth2(nn.Module):
@@ -284,15 +301,12 @@ class Monodepth2(nn.Module):
     identity = torch.cat([photometric_error(source, target) for source in sources], 1)
     total = 0
     for s in SCALES:
-      disp = F.interpolate(disps[s], size=target.shape[-2:], mode="bilinear", align_corners=False)
-      depth = disp_to_depth(disp)
+      depth = full_resolution_depth(disps[s], target.shape[-2:])
       reprojection = torch.cat([
           photometric_error(self.warp(source, depth, poses[frame], K, inv_K), target)
           for frame, source in zip(FRAME_IDS[1:], sources)], 1)
-      automask = identity + 1e-5 * torch.randn_like(identity)
-      total = total + torch.cat([automask, reprojection], 1).min(1).values.mean()
-      norm_disp = disps[s] / (disps[s].mean((2, 3), keepdim=True) + 1e-7)
-      total = total + SMOOTHNESS_WEIGHT / 2 ** s * smoothness_loss(norm_disp, batch["pyramid"][s])
+      total = total + min_reprojection(reprojection, identity, torch.randn_like(identity))
+      total = total + SMOOTHNESS_WEIGHT / 2 ** s * normalised_smoothness(disps[s], batch["pyramid"][s])
     return total / len(SCALES)
 
 
@@ -335,8 +349,9 @@ def build(batch_size, height, width, device="cpu"):
   return step_fn, batch
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def cli_parser(description):
+  """The flags of a torch step benchmark: batch, size, timed and warm-up steps, threads, device."""
+  parser = argparse.ArgumentParser(description=description)
   parser.add_argument("--batch", type=int, default=12)
   parser.add_argument("--height", type=int, default=256)
   parser.add_argument("--width", type=int, default=320)
@@ -344,11 +359,20 @@ def main():
   parser.add_argument("--warmup", type=int, default=2, help="untimed steps first")
   parser.add_argument("--threads", type=int, default=os.cpu_count(), help="torch intra-op threads")
   parser.add_argument("--device", default="cpu")
+  return parser
+
+
+def parse_cli(parser):
+  """Parses and checks the flags of :func:`cli_parser` and sets torch's threads (before anything is built)."""
   args = parser.parse_args()
   if args.steps < 1:
     raise ValueError(f"--steps must be >= 1, got {args.steps}")
   torch.set_num_threads(args.threads)
-  step_fn, _ = build(args.batch, args.height, args.width, args.device)
+  return args
+
+
+def run_cli(args, name, step_fn):
+  """Runs ``step_fn`` ``args.warmup`` times, then times ``args.steps`` calls and prints the rates."""
   for _ in range(args.warmup):
     step_fn()
   times = []
@@ -358,10 +382,16 @@ def main():
     times.append(time.perf_counter() - start)
   median, mean = statistics.median(times), statistics.fmean(times)
   peak_rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-  print(f"torch {torch.__version__} monodepth2 step, {args.device}, {torch.get_num_threads()} threads, "
+  print(f"torch {torch.__version__} {name} step, {args.device}, {torch.get_num_threads()} threads, "
         f"batch {args.batch}, {args.height}x{args.width}, {args.steps} steps after {args.warmup} warmup")
   print(f"  {args.batch / median:.2f} images/s, {1e3 * median:.1f} ms/step median (mean {1e3 * mean:.1f}, "
         f"min {1e3 * min(times):.1f}), peak RSS {peak_rss_mib:.0f} MiB, last loss {loss:.5f}")
+
+
+def main():
+  args = parse_cli(cli_parser(__doc__.split("\n")[0]))
+  step_fn, _ = build(args.batch, args.height, args.width, args.device)
+  run_cli(args, "monodepth2", step_fn)
 
 
 if __name__ == "__main__":

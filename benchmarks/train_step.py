@@ -1,14 +1,20 @@
 """Train-step throughput, side by side in one process: the DeLightMono step, the Monodepth2 baseline step (both
-JAX, built as the trainer builds them) and the PyTorch Monodepth2 step of ``benchmarks/torch_monodepth2.py``.
+JAX, built as the trainer builds them), the PyTorch Monodepth2 step of ``benchmarks/torch_monodepth2.py`` and the
+PyTorch DeLightMono step of ``benchmarks/torch_delightmono.py`` in its two gradient routings (``per-group``: one
+``autograd.grad`` per parameter group over the shared graph; ``detach``: detaches at the crossings and one
+backward).
 
 Per size: images/s (batch / median step time), the process's CPU time per step, compile time, XLA's memory
-analysis and FLOPs of each JAX step, the achieved FLOP/s next to this machine's f32 matmul throughput measured
-just before, and the ratios the targets name (JAX baseline / torch throughput >= 1.5; DeLightMono / baseline step time <= 1.6). The timed steps
-alternate between the measurements (one step of each per round, the order rotated every round) so that a change
-of machine load affects all of them alike. Optionally the loader's rate on synthetic-format PNGs.
+analysis and FLOPs of each JAX step (torch's conv/matmul FLOPs from FlopCounterMode), the achieved FLOP/s next to
+this machine's f32 matmul throughput measured just before, and the ratios the targets name: JAX baseline / torch
+baseline throughput >= 1.5; DeLightMono / baseline step time <= 1.6 (JAX); JAX DeLightMono / torch per-group
+throughput >= 1.5 and / torch detach >= 1.0; and each framework's DeLightMono achieved FLOP/s against its
+Monodepth2 step's. The timed steps alternate between the measurements (one step of each per round, the order
+rotated every round) so that a change of machine load affects all of them alike. Optionally the loader's rate on
+synthetic-format PNGs.
 
   python -m benchmarks.train_step [--sizes 256x320 128x160] [--batch 12 4] [--steps 5] [--warmup 1]
-                                  [--no-torch] [--no-loader] [--threads N]
+                                  [--no-torch] [--torch-variants per-group detach] [--no-loader] [--threads N]
 """
 import argparse
 import os
@@ -19,7 +25,8 @@ import time
 
 import numpy as np
 
-from benchmarks.common import flops_of, matmul_flops_per_second, peak_rss_mib, time_fn  # first: XLA flags
+from benchmarks.common import (alternating_times, flops_of, matmul_flops_per_second,  # first: XLA flags
+                               peak_rss_mib, step_time_text)
 import jax
 from delightmono_jax import config, models
 from delightmono_jax.train import loss_terms, optimizer, state as state_lib, step as step_lib
@@ -32,8 +39,13 @@ DIFFERENCES = (
     "batch; NHWC; the step also checks finiteness and keeps the old state on a non-finite step.",
     "torch: pose encoder once per pair (BatchNorm stats updated twice); smoothness pyramid pre-resized with the "
     "batch (antialiased bilinear, off the clock); float32 NCHW batch; no finiteness guard.",
-    "Both: random init, frames [0,-1,+1], 4 scales upsampled to full resolution, automask, Adam.",
+    "torch DeLightMono: the JAX step's computation (pose pairs batched, box-downsampled smoothness image, the same "
+    "gradients: tests/test_torch_delightmono.py); per-group: four autograd.grad passes, detach: one backward.",
+    "All: random init, frames [0,-1,+1], 4 scales upsampled to full resolution, automask, Adam.",
 )
+# torch_delightmono.VARIANTS, written out: torch is optional, so this module does not import it
+TORCH_VARIANTS = ("per-group", "detach")
+TARGETS = {"per-group": 1.5, "detach": 1.0}   # JAX DeLightMono / torch DeLightMono throughput
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -56,13 +68,13 @@ def random_batch(batch_size: int, height: int, width: int, frames: int, seed: in
 
 
 class JaxStep:
-  """The trainer's step for one config at one size; ``__call__`` runs one step and keeps the returned state (the
-  step donates it)."""
+  """The trainer's step for one config at one size (and config ``overrides``, ``key=value``); ``__call__`` runs one
+  step and keeps the returned state (the step donates it)."""
 
-  def __init__(self, name: str, height: int, width: int, batch_size: int):
-    cfg = config.load_config(str(_CONFIG_DIR / CONFIGS[name]),
-                             [f"data.height={height}", f"data.width={width}", f"train.batch_size={batch_size}"])
-    networks = models.build_networks(cfg.model)
+  def __init__(self, name: str, height: int, width: int, batch_size: int, overrides=()):
+    cfg = config.load_config(str(_CONFIG_DIR / CONFIGS[name]), [f"data.height={height}", f"data.width={width}",
+                                                                 f"train.batch_size={batch_size}", *overrides])
+    networks = models.build_networks(cfg.model, cfg.train.remat)
     init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
     variables = models.init_variables(networks, init_rng, height, width)
     tx = optimizer.make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch=1000,   # only sets the lr decay step
@@ -87,14 +99,18 @@ class JaxStep:
 
 
 class TorchStep:
-  """``torch_monodepth2.build``'s step; its conv/matmul FLOPs counted by torch's FlopCounterMode on one untimed
-  call."""
+  """A torch step: ``torch_monodepth2.build``'s (``variant`` "baseline") or ``torch_delightmono.build``'s for a
+  gradient routing; its conv/matmul FLOPs counted by torch's FlopCounterMode on one untimed call."""
 
-  def __init__(self, height: int, width: int, batch_size: int):
+  def __init__(self, variant: str, height: int, width: int, batch_size: int):
     from torch.utils.flop_counter import FlopCounterMode
 
-    from benchmarks import torch_monodepth2
-    self.step_fn, _ = torch_monodepth2.build(batch_size, height, width)
+    if variant == "baseline":
+      from benchmarks import torch_monodepth2
+      self.step_fn, _ = torch_monodepth2.build(batch_size, height, width)
+    else:
+      from benchmarks import torch_delightmono
+      self.step_fn, _ = torch_delightmono.build(batch_size, height, width, variant)
     with FlopCounterMode(display=False) as counter:
       self.loss = self.step_fn()
     self.flops = float(counter.get_total_flops())
@@ -130,39 +146,39 @@ def measure_size(height: int, width: int, batch_size: int, args) -> None:
           f"{memory.output_size_in_bytes / _MIB:.0f} MiB, aliased {memory.alias_size_in_bytes / _MIB:.0f} MiB), "
           f"{steps[name].flops / 1e9:.1f} GFLOP/step (XLA cost analysis)")
   fns = {f"jax {name}": step for name, step in steps.items()}
-  if not args.no_torch:
+  for variant in () if args.no_torch else ("baseline", *args.torch_variants):
     start = time.perf_counter()
-    fns["torch baseline"] = TorchStep(height, width, batch_size)
-    print(f"  torch baseline build + 1 FLOP-counted step {time.perf_counter() - start:6.1f} s, "
-          f"{fns['torch baseline'].flops / 1e9:.1f} GFLOP/step (conv/matmul only, FlopCounterMode)")
+    fns[f"torch {variant}"] = TorchStep(variant, height, width, batch_size)
+    print(f"  torch {variant:12s} build + 1 FLOP-counted step {time.perf_counter() - start:6.1f} s, "
+          f"{fns[f'torch {variant}'].flops / 1e9:.1f} GFLOP/step (conv/matmul only, FlopCounterMode)")
   for fn in fns.values():
     for _ in range(args.warmup):
       jax.block_until_ready(fn())
   matmul = matmul_flops_per_second()
   print(f"  f32 matmul 2048^3 (jnp): {matmul / 1e9:.1f} GFLOP/s ({load()})")
-  times = {name: [] for name in fns}
-  cpu_times = {name: [] for name in fns}
-  names = list(fns)
-  for round_index in range(args.steps):
-    shift = round_index % len(names)
-    for name in names[shift:] + names[:shift]:
-      cpu_start = time.process_time()
-      times[name].append(time_fn(fns[name], repeats=1, warmup=0))
-      cpu_times[name].append(time.process_time() - cpu_start)
+  times, cpu_times = alternating_times(fns, args.steps)
   medians = {name: statistics.median(t) for name, t in times.items()}
+  achieved = {name: fns[name].flops / seconds for name, seconds in medians.items()}
   print(f"  {args.steps} timed rounds after {args.warmup} warmup ({load()}):")
   for name, seconds in medians.items():
-    achieved = fns[name].flops / seconds
     cpu = statistics.median(cpu_times[name])
-    print(f"  {name:16s} {batch_size / seconds:7.2f} images/s, {1e3 * seconds:8.1f} ms/step median (min "
-          f"{1e3 * min(times[name]):.1f}, max {1e3 * max(times[name]):.1f}), CPU {1e3 * cpu:.0f} ms/step "
-          f"({cpu / seconds:.2f} cores busy), {achieved / 1e9:6.1f} GFLOP/s achieved = "
-          f"{100 * achieved / matmul:.0f}% of matmul, last loss {fns[name].loss:.4f}")
+    print(f"  {name:16s} {batch_size / seconds:7.2f} images/s, {step_time_text(times[name])}, CPU {1e3 * cpu:.0f} "
+          f"ms/step ({cpu / seconds:.2f} cores busy), {fns[name].flops / 1e9:.1f} GFLOP/step, "
+          f"{achieved[name] / 1e9:6.1f} GFLOP/s achieved = {100 * achieved[name] / matmul:.0f}% of matmul, last loss "
+          f"{fns[name].loss:.4f}")
   print(f"  DeLightMono / baseline step time (jax): {medians['jax delightmono'] / medians['jax baseline']:.2f}"
         f"  (target <= 1.6)")
+  flop_ratio = achieved["jax delightmono"] / achieved["jax baseline"]
+  print(f"  DeLightMono / baseline achieved FLOP/s (jax): {flop_ratio:.2f}")
   if "torch baseline" in medians:
     print(f"  jax baseline / torch baseline throughput: {medians['torch baseline'] / medians['jax baseline']:.2f}"
           f"  (target >= 1.5)")
+  for variant in TORCH_VARIANTS:
+    if f"torch {variant}" in medians:
+      print(f"  jax delightmono / torch {variant} throughput: "
+            f"{medians[f'torch {variant}'] / medians['jax delightmono']:.2f}  (target >= {TARGETS[variant]})")
+      print(f"  DeLightMono ({variant}) / baseline achieved FLOP/s (torch): "
+            f"{achieved[f'torch {variant}'] / achieved['torch baseline']:.2f}")
   if not args.no_loader:
     rate = loader_images_per_second(height, width, args.loader_batches, args.threads)
     print(f"  loader: {rate:.1f} images/s (batches of 12, augment on, 0 workers, not overlapped with a step) = "
@@ -176,7 +192,9 @@ def main():
   parser.add_argument("--batch", nargs="+", type=int, default=[12, 4], help="one per size, or one for all")
   parser.add_argument("--steps", type=int, default=5, help="timed rounds (one step of each measurement)")
   parser.add_argument("--warmup", type=int, default=1, help="untimed steps of each before timing")
-  parser.add_argument("--no-torch", action="store_true", help="skip the PyTorch step")
+  parser.add_argument("--no-torch", action="store_true", help="skip the PyTorch steps")
+  parser.add_argument("--torch-variants", nargs="*", choices=TORCH_VARIANTS, default=list(TORCH_VARIANTS),
+                      help="gradient routings of the torch DeLightMono step to run (none: the torch baseline only)")
   parser.add_argument("--no-loader", action="store_true", help="skip the loader rate")
   parser.add_argument("--loader-batches", type=int, default=5)
   parser.add_argument("--threads", type=int, default=os.cpu_count(),

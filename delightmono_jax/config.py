@@ -126,6 +126,11 @@ class TrainConfig:
   pose_source: str = "network"
   ground_truth_pose_scale: float = 0.01  # multiplies ground-truth translations into the depth net's units: the
                                          # sigmoid's 0.1-100 range then holds depths of 10-10000 mm
+  # Rematerialisation (docs/networks.md, "Memory"): "none", or the jax.checkpoint policy for each residual block
+  # of the three encoders and each layer of the reflectance net, whose activations the backward pass then
+  # recomputes: "nothing_saveable" (all of them), "dots_saveable" (keeps the convolutions' outputs). Same
+  # parameters, same result; not part of the model, so a run may resume with another setting.
+  remat: str = "none"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -291,7 +296,7 @@ def _rules() -> dict:
   from delightmono_jax.data.enhance import METHODS
   from delightmono_jax.data.synthetic.presets import PRESETS
   from delightmono_jax.eval import protocols
-  from delightmono_jax.models.layers import DTYPES
+  from delightmono_jax.models.layers import DTYPES, REMAT_POLICIES
   from delightmono_jax.models.resnet import ARCHITECTURES
   layers = _one_of(tuple(sorted(ARCHITECTURES)))
   weights = {f"loss.{f.name}": _at_least(0.0) for f in dataclasses.fields(LossConfig) if f.name.startswith("w_")}
@@ -338,6 +343,7 @@ def _rules() -> dict:
       "train.keep_checkpoints": _at_least(1),
       "train.pose_source": _one_of(("network", "ground_truth")),
       "train.ground_truth_pose_scale": (lambda v: v > 0, "> 0"),
+      "train.remat": _one_of(REMAT_POLICIES),
   }
 
 

@@ -8,7 +8,8 @@ compare each with it), in a form chosen by measurement (benchmarks/RESULTS.md, "
   through select-and-scatter.
 - SSIM's 3x3 box filter as two separable reduce-window sums.
 
-``python -m benchmarks.layers`` measures each against the plain form, side by side.
+``python -m benchmarks.layers`` measures each against the plain form, side by side. And one compiler option:
+rematerialisation (``train.remat``) needs ``compiler_options`` to have any effect on XLA:CPU.
 """
 import functools
 
@@ -91,3 +92,17 @@ def box_mean_3x3(x: jax.Array) -> jax.Array:
   x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 3, 1, 1), (1, 1, 1, 1), "VALID")
   x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 1, 3, 1), (1, 1, 1, 1), "VALID")
   return x / 9.0
+
+
+# XLA:CPU expands jax.checkpoint's optimization barriers before its common-subexpression elimination, which then
+# merges the recomputed activations back into the forward pass's: rematerialisation does nothing (the compiled
+# program has the same convolutions and the same memory as without it; docs/library_facts.md). Skipping that one
+# pass keeps the barriers, and the recomputation.
+KEEP_REMAT_BARRIERS = {"xla_disable_hlo_passes": "cse_barrier_expander"}
+
+
+def compiler_options(remat: str, platform: str) -> dict | None:
+  """The ``jax.jit`` compiler options of a training program with ``train.remat = remat`` on ``platform``
+  ("cpu", "gpu", "tpu"): :data:`KEEP_REMAT_BARRIERS` for a rematerialised program on CPU, else none (the GPU and
+  TPU pipelines keep the barriers through their own passes)."""
+  return KEEP_REMAT_BARRIERS if remat != "none" and platform == "cpu" else None

@@ -1,5 +1,5 @@
 """Small layers shared by the networks: torch-style initialisers, batch norm, padded convolutions, nearest
-upsampling (the encoders' max pool is ``xla_cpu.max_pool_3x3_stride2``)."""
+upsampling, rematerialisation (the encoders' max pool is ``xla_cpu.max_pool_3x3_stride2``)."""
 from typing import Any
 
 import flax.linen as nn
@@ -22,6 +22,26 @@ def parse_dtype(name: str) -> Any:
   if name not in DTYPES:
     raise ValueError(f"model.dtype: got {name!r}, expected one of {sorted(DTYPES)}")
   return DTYPES[name]
+
+
+# train.remat: "none", or the jax.checkpoint policy of each rematerialised block (docs/networks.md, "Memory").
+REMAT_POLICIES = ("none", "nothing_saveable", "dots_saveable")
+
+
+def check_remat_policy(policy: str) -> None:
+  if policy not in REMAT_POLICIES:
+    raise ValueError(f"remat policy {policy!r}: expected one of {REMAT_POLICIES}")
+
+
+def rematerialised(target, policy: str, static_argnums=()):
+  """``target`` (a Module class, or a function whose first argument is a module) under ``nn.remat`` with
+  ``jax.checkpoint_policies.<policy>``: its activations are recomputed in the backward pass instead of kept
+  (``dots_saveable``: the convolutions' outputs are kept, the rest recomputed). ``"none"``: ``target`` itself.
+  Parameter names and values are the same either way."""
+  check_remat_policy(policy)
+  if policy == "none":
+    return target
+  return nn.remat(target, policy=getattr(jax.checkpoint_policies, policy), static_argnums=static_argnums)
 
 
 class BatchNorm(nn.Module):

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 
 from delightmono_jax.models.depth_net import DepthNet
 from delightmono_jax.models.illumination_net import IlluminationNet
-from delightmono_jax.models.layers import parse_dtype
+from delightmono_jax.models.layers import check_remat_policy, parse_dtype
 from delightmono_jax.models.pose_net import PoseNet
 from delightmono_jax.models.reflectance_net import ReflectanceNet
 
@@ -21,15 +21,18 @@ class Networks(NamedTuple):
   illumination: nn.Module
 
 
-def build_networks(model_cfg) -> Networks:
-  """``model_cfg``: ``config.ModelConfig`` (layers, scales, pose_scale, dtype)."""
+def build_networks(model_cfg, remat: str = "none") -> Networks:
+  """``model_cfg``: ``config.ModelConfig`` (layers, scales, pose_scale, dtype). ``remat`` (``train.remat``): the
+  ``layers.REMAT_POLICIES`` policy of the encoders' residual blocks and the reflectance net's layers; it changes
+  the training step's memory and time, not the parameters or the outputs."""
   dtype = parse_dtype(model_cfg.dtype)
+  check_remat_policy(remat)
   return Networks(
-      depth=DepthNet(model_cfg.depth_layers, tuple(model_cfg.scales), dtype),
-      pose=PoseNet(model_cfg.pose_layers, model_cfg.pose_scale, dtype),
+      depth=DepthNet(model_cfg.depth_layers, tuple(model_cfg.scales), dtype, remat),
+      pose=PoseNet(model_cfg.pose_layers, model_cfg.pose_scale, dtype, remat),
       reflectance=ReflectanceNet(dtype=dtype, channels=model_cfg.reflectance_channels,
-                                 num_layers=model_cfg.reflectance_layers),
-      illumination=IlluminationNet(model_cfg.illumination_layers, dtype))
+                                 num_layers=model_cfg.reflectance_layers, remat=remat),
+      illumination=IlluminationNet(model_cfg.illumination_layers, dtype, remat))
 
 
 def init_variables(networks: Networks, rng, height: int, width: int) -> dict:

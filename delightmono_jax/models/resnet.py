@@ -9,7 +9,7 @@ from typing import Any
 import flax.linen as nn
 import jax.numpy as jnp
 
-from delightmono_jax.models.layers import KAIMING_FAN_OUT, BatchNorm
+from delightmono_jax.models.layers import KAIMING_FAN_OUT, BatchNorm, rematerialised
 from delightmono_jax.xla_cpu import max_pool_3x3_stride2
 
 # num_layers -> (bottleneck block?, blocks per stage)
@@ -72,10 +72,12 @@ class ResNetEncoder(nn.Module):
   ``__call__(images [B,H,W,3*num_input_images] in [0,1], train)`` -> 5 feature maps, NHWC, in ``dtype``:
   relu(bn1(conv1)) at H/2, then layer1..layer4 at H/4, H/8, H/16, H/32 (ceil at each halving), with channels
   ``encoder_channels(num_layers)``. Images are normalised ``(x - 0.45) / 0.225`` first, as in Monodepth2.
+  ``remat``: a ``layers.REMAT_POLICIES`` policy for each residual block (training memory; same outputs).
   """
   num_layers: int = 18
   num_input_images: int = 1
   dtype: Any = jnp.float32
+  remat: str = "none"
 
   @nn.compact
   def __call__(self, images, train: bool):
@@ -84,6 +86,8 @@ class ResNetEncoder(nn.Module):
       raise ValueError(f"ResNetEncoder input: got shape {images.shape}, expected [B,H,W,"
                        f"{3 * self.num_input_images}] ({self.num_input_images} RGB image(s))")
     bottleneck, blocks = ARCHITECTURES[self.num_layers]
+    # (self, x, train): train is static
+    residual_block = rematerialised(ResidualBlock, self.remat, static_argnums=(2,))
     x = (images.astype(jnp.float32) - IMAGE_MEAN) / IMAGE_STD
     x = _conv(64, 7, 2, "conv1", self.dtype)(x)
     x = nn.relu(_batch_norm(train, "bn1", self.dtype)(x))
@@ -92,6 +96,6 @@ class ResNetEncoder(nn.Module):
     for stage, (planes, num_blocks) in enumerate(zip((64, 128, 256, 512), blocks), start=1):
       for b in range(num_blocks):
         stride = 2 if stage > 1 and b == 0 else 1
-        x = ResidualBlock(planes, stride, bottleneck, self.dtype, name=f"layer{stage}_{b}")(x, train)
+        x = residual_block(planes, stride, bottleneck, self.dtype, name=f"layer{stage}_{b}")(x, train)
       features.append(x)
     return features

@@ -134,7 +134,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   """Trains ``cfg`` (resolved first) in ``workdir``. With ``resume`` continues exactly from the newest intact
   checkpoint there, refusing changed data or training settings unless ``allow_config_change``.
 
-  ``networks`` replaces ``models.build_networks(cfg.model)`` (research forks, fast tests).
+  ``networks`` replaces ``models.build_networks(cfg.model, cfg.train.remat)`` (research forks, fast tests).
   """
   from delightmono_jax.eval.inference import inference_fn
   workdir = pathlib.Path(workdir).absolute()
@@ -160,7 +160,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
                      f"{local_batch} per process")
   total_steps = cfg.train.max_steps or cfg.train.epochs * steps_per_epoch
 
-  networks = networks or models.build_networks(cfg.model)
+  networks = networks or models.build_networks(cfg.model, cfg.train.remat)
   tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=idle_groups(cfg))
   init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
   rep = sharding.replicated(mesh)

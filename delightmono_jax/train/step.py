@@ -20,7 +20,7 @@ from delightmono_jax.ops.masks import field_of_view
 from delightmono_jax.train import loss_terms
 from delightmono_jax.train.sharding import data_sharded, replicated
 from delightmono_jax.train.state import TrainState, merge_variables
-from delightmono_jax.xla_cpu import sum_of_squares
+from delightmono_jax.xla_cpu import compiler_options, sum_of_squares
 
 
 def model_outputs(networks, cfg, variables, batch: dict, train: bool) -> tuple[dict, dict]:
@@ -73,9 +73,13 @@ def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[Tr
 
 def make_train_step(networks, cfg, tx, mesh=None):
   """``jit``-compiled ``step(state, batch) -> (state, metrics)``; the state is donated. With ``mesh`` the batch is
-  sharded on its ``data`` axis and the state replicated."""
+  sharded on its ``data`` axis and the state replicated. With ``train.remat``, ``networks`` are built with it and the
+  step compiles with the options that keep it on XLA:CPU (``xla_cpu.compiler_options``)."""
   fn = functools.partial(train_step, networks=networks, cfg=config_lib.resolve(cfg), tx=tx)
+  platform = (mesh.devices.flat[0] if mesh is not None else jax.devices()[0]).platform
+  options = compiler_options(cfg.train.remat, platform)
   if mesh is None:
-    return jax.jit(fn, donate_argnums=0)
+    return jax.jit(fn, donate_argnums=0, compiler_options=options)
   rep = replicated(mesh)
-  return jax.jit(fn, in_shardings=(rep, data_sharded(mesh)), out_shardings=(rep, rep), donate_argnums=0)
+  return jax.jit(fn, in_shardings=(rep, data_sharded(mesh)), out_shardings=(rep, rep), donate_argnums=0,
+                 compiler_options=options)
