@@ -26,7 +26,7 @@ from delightmono_jax.errors import UserError
 from delightmono_jax.train import logger as logger_lib
 from delightmono_jax.train import run_dir
 from tests import data_trees
-from tests.tiny_networks import TinyReflectance, tiny_networks
+from tests.tiny_networks import TinyReflectance, build_tiny_networks
 
 SIZE = 32
 CONFIG = '''
@@ -48,16 +48,12 @@ class _NaNReflectance(TinyReflectance):
     return super().__call__(images, train) * np.nan
 
 
-def _tiny(model_cfg):
-  return tiny_networks(tuple(model_cfg.scales))
-
-
 @pytest.fixture(scope="module", autouse=True)
 def tiny_models():
   for module, _ in cli.COMMANDS.values():   # imported first, so that a name they import stays the real one
     importlib.import_module(module)
   with pytest.MonkeyPatch.context() as patch:
-    patch.setattr(models, "build_networks", _tiny)
+    patch.setattr(models, "build_networks", build_tiny_networks)
     yield
 
 
@@ -352,7 +348,8 @@ def test_a_full_or_read_only_workdir_is_refused_before_training(capsys, tmp_path
 
 
 def test_a_run_that_skipped_most_steps_fails_and_counts_them(capsys, tmp_path, config_file, synthetic, monkeypatch):
-  monkeypatch.setattr(models, "build_networks", lambda m: _tiny(m)._replace(reflectance=_NaNReflectance()))
+  monkeypatch.setattr(models, "build_networks",
+                      lambda m, remat="none": build_tiny_networks(m)._replace(reflectance=_NaNReflectance()))
   workdir = tmp_path / "w"
   refused(capsys, train_argv(config_file, synthetic, workdir, "optim.skip_nonfinite=true", "train.validate=false"),
           r"2 of 2 steps were skipped as non-finite .*saved to .*lower optim.learning_rate")
@@ -567,8 +564,8 @@ sys.path.insert(0, {repo!r})
 import tests.conftest
 from delightmono_jax import models
 from delightmono_jax.train import checkpoint
-from tests.tiny_networks import tiny_networks
-models.build_networks = lambda m: tiny_networks(tuple(m.scales))
+from tests.tiny_networks import build_tiny_networks
+models.build_networks = build_tiny_networks
 save = checkpoint.Checkpoints.save
 
 def save_then_die_in_the_next(self, state, *args, **kwargs):

@@ -12,7 +12,7 @@ from benchmarks import ird_diagnostics, learnability, photometric_signal
 from delightmono_jax import config, models
 from delightmono_jax.data.synthetic import render_dataset
 from tests.test_train_routing import PAPER_GROUP_TERMS
-from tests.tiny_networks import tiny_networks
+from tests.tiny_networks import build_tiny_networks
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +23,7 @@ def render(tmp_path_factory):
 
 @pytest.fixture
 def tiny_networks_everywhere(monkeypatch):
-  monkeypatch.setattr(models, "build_networks", lambda model_cfg: tiny_networks(tuple(model_cfg.scales)))
+  monkeypatch.setattr(models, "build_networks", build_tiny_networks)
 
 
 def test_the_true_depth_explains_the_frames_better_than_a_flat_wall(render):

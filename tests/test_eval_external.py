@@ -125,7 +125,7 @@ def test_the_command_line_scores_predictions_and_writes_the_reports(tmp_path, ro
 
 def test_the_command_lines_flip_tta_scores_the_flip_combination(tmp_path, root, tiny, monkeypatch):
   cfg, networks, variables = tiny
-  monkeypatch.setattr(models, "build_networks", lambda model_cfg: networks)
+  monkeypatch.setattr(models, "build_networks", lambda model_cfg, remat="none": networks)
   monkeypatch.setattr(inference, "_restore", lambda checkpoint: (cfg, variables))
   prefix = tmp_path / "tta"
   assert evaluate_cli.run(parse("--checkpoint", "ckpt", "--flip-tta", "--data", root, "--no-pose", "--batch-size", 3,

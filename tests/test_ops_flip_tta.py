@@ -118,7 +118,7 @@ def test_inference_with_flip_tta_is_monodepth2s_combination_of_two_forwards():
 
 def test_make_and_load_predictor_pass_flip_tta_on(monkeypatch):
   cfg, networks, variables = train_fixtures.tiny_setup()
-  monkeypatch.setattr(models, "build_networks", lambda model_cfg: networks)
+  monkeypatch.setattr(models, "build_networks", lambda model_cfg, remat="none": networks)
   monkeypatch.setattr(inference, "_restore", lambda checkpoint: (cfg, variables))
   images = _images(seed=1, batch=2)
   expected = jax.device_get(inference.inference_fn(networks, cfg.model, flip_tta=True)(variables, images))["disp"]

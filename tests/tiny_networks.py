@@ -53,3 +53,10 @@ class TinyIllumination(nn.Module):
 def tiny_networks(scales=(0, 1, 2, 3)) -> Networks:
   return Networks(depth=TinyDepth(tuple(scales)), pose=TinyPose(), reflectance=TinyReflectance(),
                   illumination=TinyIllumination())
+
+
+def build_tiny_networks(model_cfg, remat: str = "none") -> Networks:
+  """A stand-in for ``models.build_networks`` with its signature: the tiny networks at the config's scales
+  (``remat`` changes nothing in them)."""
+  del remat
+  return tiny_networks(tuple(model_cfg.scales))
