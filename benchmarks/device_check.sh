@@ -8,7 +8,7 @@
 #                                                   #   pip download -d DIR -e ".[cuda12]" on a machine online
 #   bash benchmarks/device_check.sh --system-jax    # a machine that holds a CUDA jax already and cannot fetch one:
 #                                                   #   the venv sees it (another version than the pin: printed)
-#   bash benchmarks/device_check.sh --dry-run       # CPU, the DeLightMono step at 32x32 batch 1 in both dtypes
+#   bash benchmarks/device_check.sh --dry-run       # CPU, the Monodepth2 step at 32x32 batch 1 in both dtypes
 #                                                   #   with $PYTHON (default python3): the same benchmark code,
 #                                                   #   no install (tests/test_device_check.py runs it)
 #
@@ -30,7 +30,7 @@ budget="${DEVICE_CHECK_SECONDS:-420}"
 if [[ $mode == dry ]]; then
   python="${PYTHON:-python3}"
   export JAX_PLATFORMS=cpu
-  args=(--sizes 32x32 --batch 1 --steps 1 --warmup 1 --configs delightmono --tolerance 1.0)
+  args=(--sizes 32x32 --batch 1 --steps 1 --warmup 1 --configs baseline --tolerance 1.0)
 else
   venv="${DEVICE_CHECK_VENV:-/tmp/delightmono-device-venv}"
   rm -rf "$venv"

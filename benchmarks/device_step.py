@@ -23,12 +23,12 @@ import jax
 import jax.numpy as jnp
 
 from benchmarks.train_step import CONFIGS, JaxStep, parse_size
+from delightmono_jax.models.layers import DTYPES
 
 _MIB = 2 ** 20
 # XLA:CPU compiles the real networks' initialisers in a minute with rbg and in about three with JAX's default
 # threefry (benchmarks/init_compile.py); a benchmark needs random weights, not threefry's.
 jax.config.update("jax_default_prng_impl", "rbg")
-DTYPES = ("float32", "bfloat16")
 
 
 def matmul_rate(dtype: str, n: int) -> float:
@@ -71,7 +71,7 @@ def main():
   parser.add_argument("--batch", type=int, default=12)
   parser.add_argument("--steps", type=int, default=10, help="timed steps of each")
   parser.add_argument("--warmup", type=int, default=2)
-  parser.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=DTYPES)
+  parser.add_argument("--dtypes", nargs="+", default=list(DTYPES), choices=list(DTYPES))
   parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
   parser.add_argument("--tolerance", type=float, default=0.05, help="relative loss difference that passes")
   parser.add_argument("--matmul-size", type=int, default=0, help="0: 8192 on an accelerator, 1024 on CPU")

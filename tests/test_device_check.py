@@ -1,5 +1,6 @@
 """``benchmarks/device_check.sh --dry-run``: the GPU check's benchmark code runs on CPU, both dtypes, and reports
-what the GPU run will."""
+what the GPU run will. It runs the Monodepth2 step, which compiles in half the DeLightMono step's time; the
+DeLightMono networks' bfloat16 path is tested in ``tests/test_models.py``, its float32 step by the training tests."""
 import os
 import pathlib
 import subprocess
@@ -19,9 +20,9 @@ def test_device_check_dry_run_reports_both_dtypes():
   out = run.stdout
   assert "matmul float32" in out and "bfloat16" in out, out
   for dtype in ("float32", "bfloat16"):
-    assert f"delightmono  {dtype}" in out, out
+    assert f"baseline     {dtype}" in out, out
   assert "images/s" in out and "GFLOP/step" in out and "of the bfloat16 matmul rate" in out, out
-  assert "bfloat16 vs float32, delightmono: largest relative loss difference over 2 steps" in out, out
+  assert "bfloat16 vs float32, baseline: largest relative loss difference over 2 steps" in out, out
 
 
 def test_device_check_refuses_an_unknown_argument():

@@ -140,17 +140,22 @@ def test_max_pool_equals_reduce_window_max_pool_and_its_gradient(shape):
 
 
 @pytest.mark.slow
-def test_mixed_precision_keeps_float32_parameters_and_outputs():
-  cfg = config.ModelConfig(dtype="bfloat16")
-  nets = models.build_networks(cfg)
-  x = _images((1, 32, 32, 3))
-  variables = nets.depth.init(jax.random.key(0), x, train=False)
+@pytest.mark.parametrize("group, inputs", [("depth", 3), ("pose", 6), ("reflectance", 3), ("illumination", 3)])
+def test_mixed_precision_keeps_float32_parameters_and_outputs(group, inputs):
+  low_net = getattr(models.build_networks(config.ModelConfig(dtype="bfloat16")), group)
+  full_net = getattr(models.build_networks(config.ModelConfig()), group)
+  x = _images((1, 32, 32, inputs))
+  variables = low_net.init(jax.random.key(0), x, train=False)
   assert {leaf.dtype for leaf in jax.tree.leaves(variables)} == {jnp.dtype(jnp.float32)}
   apply = jax.jit(lambda net, v: net.apply(v, x, train=False), static_argnums=0)
-  low, full = apply(nets.depth, variables), apply(models.DepthNet(), variables)
-  assert all(d.dtype == jnp.float32 for d in low.values())
-  for s in full:
-    np.testing.assert_allclose(low[s], full[s], atol=3e-2)
+  low, full = jax.tree.leaves(apply(low_net, variables)), jax.tree.leaves(apply(full_net, variables))
+  assert all(out.dtype == jnp.float32 for out in low)
+  for a, b in zip(low, full, strict=True):
+    # computed in bfloat16 (8 significant bits), to within a few of its roundings (measured: at most 7e-3)
+    assert 0 < np.max(np.abs(a - b)) <= 2e-2 * np.max(np.abs(b))
+
+
+def test_an_unknown_compute_dtype_is_refused():
   with pytest.raises(ValueError, match="model.dtype: got 'float16'"):
     models.build_networks(config.ModelConfig(dtype="float16"))
 
