@@ -72,13 +72,16 @@ class JaxStep:
   step and keeps the returned state (the step donates it)."""
 
   def __init__(self, name: str, height: int, width: int, batch_size: int, overrides=()):
-    cfg = config.load_config(str(_CONFIG_DIR / CONFIGS[name]), [f"data.height={height}", f"data.width={width}",
-                                                                 f"train.batch_size={batch_size}", *overrides])
+    path = str(_CONFIG_DIR / CONFIGS[name]) if name in CONFIGS else name   # a label of CONFIGS or a config name
+    cfg = config.load_config(path, [f"data.height={height}", f"data.width={width}", f"train.batch_size={batch_size}",
+                                    *overrides])
+    self.cfg = cfg
     networks = models.build_networks(cfg.model, cfg.train.remat)
     init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
     variables = models.init_variables(networks, init_rng, height, width)
+    self.frozen_groups = loss_terms.idle_groups(cfg.loss)
     tx = optimizer.make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch=1000,   # only sets the lr decay step
-                                  frozen=loss_terms.idle_groups(cfg.loss))
+                                  frozen=self.frozen_groups, fixed=optimizer.fixed_leaves(cfg.model))
     self.state = state_lib.create_train_state(variables, tx, state_rng)
     self.batch = random_batch(batch_size, height, width, len(cfg.data.frame_offsets))
     # AOT-compile the trainer's jitted step itself (donation included), not a re-jit of it.

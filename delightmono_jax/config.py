@@ -20,8 +20,33 @@ from delightmono_jax import config_files
 from delightmono_jax.errors import UserError
 
 
+FINETUNE_MODES = ("all", "freeze_encoder", "lora")
+
+
+@dataclasses.dataclass(frozen=True)
+class ViTConfig:
+  """The depth net's DINOv2 encoder and DPT decoder, for ``model.depth_backbone = "vit"`` (docs/networks.md,
+  "ViT depth net"). Defaults: Depth Anything's ViT-B/14 with EndoDAC's decoder settings; ViT-S is dim 384, heads 6,
+  dpt_features 64, dpt_channels (48, 96, 192, 384); ViT-L dim 1024, blocks 24, heads 16, feature_blocks
+  (4, 11, 17, 23), dpt_features 256, dpt_channels (256, 512, 1024, 1024)."""
+  dim: int = 768
+  blocks: int = 12
+  heads: int = 12
+  patch_size: int = 14
+  pretrain_grid: int = 37             # the position embeddings' square patch grid (DINOv2: 518 / 14)
+  feature_blocks: tuple[int, ...] = (2, 5, 8, 11)   # 0-based blocks whose outputs the DPT decoder reads (EndoDAC)
+  interpolate_offset: float = 0.1     # DINOv2's position-embedding resize by (n + 0.1) / grid; 0: by size (HF)
+  dpt_features: int = 128
+  dpt_channels: tuple[int, ...] = (96, 192, 384, 768)
+  finetune: str = "all"               # all | freeze_encoder | lora (the encoder frozen but for its adapters)
+  lora_rank: int = 4                  # EndoDAC's rank-4 adapters on each block's MLP
+  lora_alpha: float = 1.0             # the adapters' update is scaled by alpha / rank (loralib's default alpha)
+  lora_targets: tuple[str, ...] = ("fc1", "fc2")
+
+
 @dataclasses.dataclass(frozen=True)
 class ModelConfig:
+  depth_backbone: str = "resnet"      # resnet: ResNet + Monodepth2 decoder; vit: DINOv2 + DPT (the vit section)
   depth_layers: int = 18              # ResNet depth of the depth encoder (18, 34, 50)
   pose_layers: int = 18
   illumination_layers: int = 18
@@ -37,6 +62,7 @@ class ModelConfig:
   # light-field distances are measured in: the frame's width, height or diagonal
   center_range: float = 1.0
   light_units: str = "width"
+  vit: ViTConfig = ViTConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,7 +169,7 @@ class Config:
   train: TrainConfig = TrainConfig()
 
 
-SECTIONS = (Config, ModelConfig, LossConfig, OptimConfig, DataConfig, TrainConfig)
+SECTIONS = (Config, ModelConfig, ViTConfig, LossConfig, OptimConfig, DataConfig, TrainConfig)
 
 
 def load_config(path: str, overrides=()) -> Config:
@@ -261,13 +287,15 @@ def from_dict(data: dict) -> Config:
 
 # model fields added after checkpoints were written, with the behaviour those checkpoints had: at that value a field
 # is left out of the fingerprint, so that the earlier checkpoints still resume
-_LATER_MODEL_FIELDS = {"center_range": 1.0, "light_units": "width"}
+_LATER_MODEL_FIELDS = {"center_range": 1.0, "light_units": "width", "depth_backbone": "resnet"}
 
 
 def model_fingerprint(cfg: Config) -> str:
   """A hash of everything that changes the shapes or meaning of the saved variables (of the resolved config, so
   that a default and the value it resolves to are the same model)."""
   model = dataclasses.asdict(resolve(cfg).model)
+  if model["depth_backbone"] == "resnet":   # the vit section then builds nothing
+    del model["vit"]
   model = {k: v for k, v in model.items() if _LATER_MODEL_FIELDS.get(k, object()) != v}
   text = json.dumps(model, sort_keys=True)
   return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -298,10 +326,22 @@ def _rules() -> dict:
   from delightmono_jax.eval import protocols
   from delightmono_jax.models.layers import DTYPES, REMAT_POLICIES
   from delightmono_jax.models.resnet import ARCHITECTURES
+  from delightmono_jax.models.vit import LORA_TARGETS
   layers = _one_of(tuple(sorted(ARCHITECTURES)))
   weights = {f"loss.{f.name}": _at_least(0.0) for f in dataclasses.fields(LossConfig) if f.name.startswith("w_")}
   return {
       "name": (lambda v: bool(v.strip()), "a non-empty name"),
+      "model.depth_backbone": _one_of(("resnet", "vit")),
+      "model.vit.dim": _at_least(1), "model.vit.blocks": _at_least(1), "model.vit.heads": _at_least(1),
+      "model.vit.patch_size": _at_least(1), "model.vit.pretrain_grid": _at_least(1),
+      "model.vit.feature_blocks": (lambda v: len(v) == 4, "4 block indices"),
+      "model.vit.interpolate_offset": _between(0.0, 1.0),
+      "model.vit.dpt_features": (lambda v: v >= 2 and v % 2 == 0, "an even number >= 2"),
+      "model.vit.dpt_channels": (lambda v: len(v) == 4 and min(v) >= 1, "4 positive channel counts"),
+      "model.vit.finetune": _one_of(FINETUNE_MODES),
+      "model.vit.lora_rank": _at_least(1), "model.vit.lora_alpha": (lambda v: v > 0, "> 0"),
+      "model.vit.lora_targets": (lambda v: len(v) > 0 and set(v) <= set(LORA_TARGETS),
+                                 f"a non-empty subset of {LORA_TARGETS}"),
       "model.depth_layers": layers, "model.pose_layers": layers, "model.illumination_layers": layers,
       "model.scales": (lambda v: len(v) > 0 and len(set(v)) == len(v) and 0 in v and all(0 <= s <= 4 for s in v),
                        "distinct scales in 0..4, including 0"),
@@ -357,6 +397,9 @@ def _type_problem(value, annotation) -> str | None:
     return None if ok else "a finite number"
   if annotation is str:
     return None if isinstance(value, str) else "a string"
+  if annotation == tuple[str, ...]:
+    ok = isinstance(value, (tuple, list)) and all(isinstance(v, str) for v in value)
+    return None if ok else "a tuple of strings"
   ok = isinstance(value, (tuple, list)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
   return None if ok else "a tuple of integers"
 
@@ -387,6 +430,11 @@ def validate(cfg: Config) -> None:
   if not problems and cfg.train.pose_source == "ground_truth" and cfg.data.dataset != "synthetic":
     problems.append(f"train.pose_source='ground_truth' (expected 'network' for data.dataset={cfg.data.dataset!r}: only "
                     "the synthetic endoscope has ground-truth poses)")
+  vit = cfg.model.vit
+  vit_ok = not vit.dim % vit.heads and 0 <= min(vit.feature_blocks) and max(vit.feature_blocks) < vit.blocks
+  if not problems and cfg.model.depth_backbone == "vit" and not vit_ok:
+    problems.append(f"model.vit: heads={vit.heads} must divide dim={vit.dim} and feature_blocks={vit.feature_blocks} "
+                    f"must lie in 0..{vit.blocks - 1}")
   if not problems and cfg.model.max_depth and cfg.model.max_depth <= cfg.model.min_depth:
     problems.append(f"model.max_depth={cfg.model.max_depth!r} (expected 0 or > model.min_depth="
                     f"{cfg.model.min_depth!r})")

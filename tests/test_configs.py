@@ -55,10 +55,22 @@ def test_the_paper_s_file_states_the_defaults_and_the_others_start_from_it():
   assert config_lib.from_file("delightmono_r18") == config_lib.Config(name="delightmono_r18")
   for path in CONFIGS.glob("*.py"):
     if path.stem not in ("__init__", "delightmono_r18"):
-      base = "monodepth2_r18" if path.stem.startswith("enhance_") else "delightmono_r18"
+      base = {"enhance": "monodepth2_r18", "monodepth2_vitb": "delightmono_vitb"}.get(
+          path.stem.split("_")[0] if path.stem.startswith("enhance_") else path.stem, "delightmono_r18")
       assert f'config.from_file("{base}")' in path.read_text(), path.name
   unresolved = config_lib.from_file("quickstart")
   assert unresolved.model.max_depth == 0.0 and config_lib.load_config("quickstart").model.max_depth == 100.0
+
+
+def test_the_vit_b_configs_change_only_the_depth_net_of_their_resnet_pairs():
+  for vit, resnet in (("delightmono_vitb", "delightmono_r18"), ("monodepth2_vitb", "monodepth2_r18")):
+    a, b = config_lib.to_dict(config_lib.load_config(vit)), config_lib.to_dict(config_lib.load_config(resnet))
+    assert {k: v for k, v in a.items() if k not in ("model", "name")} == \
+        {k: v for k, v in b.items() if k not in ("model", "name")}
+    assert {k for k in a["model"] if a["model"][k] != b["model"][k]} == {"depth_backbone", "vit"}
+    assert a["model"]["depth_backbone"] == "vit" and a["model"]["vit"]["finetune"] == "lora"
+    vit_cfg = a["model"]["vit"]
+    assert (vit_cfg["dim"], vit_cfg["lora_rank"], vit_cfg["dpt_features"]) == (768, 4, 128)
 
 
 def test_paper_defaults():

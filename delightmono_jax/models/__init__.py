@@ -7,6 +7,9 @@ from delightmono_jax.models.pose_decoder import PoseDecoder
 from delightmono_jax.models.pose_net import PoseNet
 from delightmono_jax.models.reflectance_net import ReflectanceNet
 from delightmono_jax.models.resnet import ResNetEncoder, encoder_channels
+from delightmono_jax.models.vit import VisionTransformer
+from delightmono_jax.models.vit_depth_net import DepthAnything, ViTDepthNet
 
-__all__ = ["DepthDecoder", "DepthNet", "GROUPS", "IlluminationNet", "Networks", "PoseDecoder", "PoseNet",
-           "ReflectanceNet", "ResNetEncoder", "build_networks", "encoder_channels", "init_variables"]
+__all__ = ["DepthAnything", "DepthDecoder", "DepthNet", "GROUPS", "IlluminationNet", "Networks", "PoseDecoder",
+           "PoseNet", "ReflectanceNet", "ResNetEncoder", "ViTDepthNet", "VisionTransformer", "build_networks",
+           "encoder_channels", "init_variables"]

@@ -10,6 +10,7 @@ from delightmono_jax.models.illumination_net import IlluminationNet
 from delightmono_jax.models.layers import check_remat_policy, parse_dtype
 from delightmono_jax.models.pose_net import PoseNet
 from delightmono_jax.models.reflectance_net import ReflectanceNet
+from delightmono_jax.models.vit_depth_net import ViTDepthNet
 
 GROUPS = ("depth", "pose", "reflectance", "illumination")
 
@@ -22,13 +23,17 @@ class Networks(NamedTuple):
 
 
 def build_networks(model_cfg, remat: str = "none") -> Networks:
-  """``model_cfg``: ``config.ModelConfig`` (layers, scales, pose_scale, dtype). ``remat`` (``train.remat``): the
-  ``layers.REMAT_POLICIES`` policy of the encoders' residual blocks and the reflectance net's layers; it changes
-  the training step's memory and time, not the parameters or the outputs."""
+  """``model_cfg``: ``config.ModelConfig`` (depth backbone, layers, scales, pose_scale, dtype, vit). ``remat``
+  (``train.remat``): the ``layers.REMAT_POLICIES`` policy of the encoders' residual or transformer blocks and the
+  reflectance net's layers; it changes the training step's memory and time, not the parameters or the outputs."""
   dtype = parse_dtype(model_cfg.dtype)
   check_remat_policy(remat)
+  if model_cfg.depth_backbone == "vit":
+    depth = ViTDepthNet(model_cfg.vit, tuple(model_cfg.scales), dtype, remat)
+  else:
+    depth = DepthNet(model_cfg.depth_layers, tuple(model_cfg.scales), dtype, remat)
   return Networks(
-      depth=DepthNet(model_cfg.depth_layers, tuple(model_cfg.scales), dtype, remat),
+      depth=depth,
       pose=PoseNet(model_cfg.pose_layers, model_cfg.pose_scale, dtype, remat),
       reflectance=ReflectanceNet(dtype=dtype, channels=model_cfg.reflectance_channels,
                                  num_layers=model_cfg.reflectance_layers, remat=remat),

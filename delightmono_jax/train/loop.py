@@ -15,7 +15,7 @@ from delightmono_jax.errors import TrainingFailed
 from delightmono_jax.train import data_setup, loss_terms, run_dir, run_info, sharding
 from delightmono_jax.train.checkpoint import Checkpoints
 from delightmono_jax.train.logger import Logger, MetricWindow
-from delightmono_jax.train.optimizer import learning_rate_schedule, make_optimizer
+from delightmono_jax.train.optimizer import fixed_leaves, learning_rate_schedule, make_optimizer
 from delightmono_jax.train.state import create_train_state, merge_variables
 from delightmono_jax.train.step import make_train_step, model_outputs
 
@@ -59,8 +59,10 @@ def initial_variables(networks, cfg, rng) -> dict:
     want = jax.tree.map(jnp.shape, variables[group])
     have = jax.tree.map(np.shape, tree)
     if jax.tree.structure(want) != jax.tree.structure(have) or want != have:
-      raise ValueError(f"{cfg.train.init_weights}: group {group!r} does not match the model "
-                       f"(model.{group}_layers or another architecture?)")
+      hint = ("model.depth_layers, or model.depth_backbone and model.vit" if group == "depth"
+              else f"model.{group}_layers")
+      raise ValueError(f"{cfg.train.init_weights}: group {group!r} does not match the model ({hint} or another "
+                       "architecture?)")
     variables[group] = jax.tree.map(jnp.asarray, tree)
   return variables
 
@@ -161,7 +163,8 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   total_steps = cfg.train.max_steps or cfg.train.epochs * steps_per_epoch
 
   networks = networks or models.build_networks(cfg.model, cfg.train.remat)
-  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=idle_groups(cfg))
+  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=idle_groups(cfg),
+                      fixed=fixed_leaves(cfg.model))
   init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
   rep = sharding.replicated(mesh)
   state = jax.jit(lambda: create_train_state(initial_variables(networks, cfg, init_rng), tx, state_rng),

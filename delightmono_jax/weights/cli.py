@@ -1,18 +1,24 @@
-"""`delightmono import-weights`: torchvision / Monodepth2 weights -> an orbax checkpoint training starts from.
+"""`delightmono import-weights`: torchvision / Monodepth2 / Depth Anything weights -> an orbax checkpoint training
+starts from.
 
 Writes the groups it can fill: 'depth' and 'pose' (from Monodepth2 files if ``--monodepth2-dir`` is given,
 else their encoders from the ImageNet ResNet, the pose conv1 repeated and halved) and 'illumination' (its
-encoder from the ImageNet ResNet). Parts not imported (decoders, the illumination head) are initialised from
-``--seed``, so that every written group is complete.
+encoder from the ImageNet ResNet). ``--depth-anything FILE`` fills the ViT depth net of ``--config`` (a config with
+``model.depth_backbone=vit``) from a Depth Anything file instead: its DINOv2 encoder and DPT decoder; its
+relative-depth head is not used. Parts not imported (decoders, the illumination head, EndoDAC's disparity heads, the
+low-rank adapters) are initialised from ``--seed``, so that every written group is complete.
 """
 import argparse
 import dataclasses
 
 import jax
 
+import numpy as np
+
 from delightmono_jax import config
 from delightmono_jax.models import build_networks, init_variables
 from delightmono_jax.weights.checkpoint import check_new_directory, save_variables
+from delightmono_jax.weights.depth_anything import from_depth_anything
 from delightmono_jax.weights.files import find_weights_file, load_state_dict
 from delightmono_jax.weights.monodepth2 import (depth_net_from_monodepth2, encoder_state_dict,
                                                 pose_net_from_monodepth2)
@@ -24,6 +30,11 @@ _INIT_SIZE = 64
 def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--encoder", help="ImageNet torchvision ResNet-18/34/50 state dict (.pth/.pt/.safetensors/.npz)")
   parser.add_argument("--monodepth2-dir", help="folder with Monodepth2's encoder, depth, pose_encoder, pose files")
+  parser.add_argument("--depth-anything", help="Depth Anything state dict (the original release's or transformers' "
+                      "naming; .pth/.pt/.safetensors/.npz) for the ViT depth net of --config")
+  parser.add_argument("--config", default="delightmono_vitb",
+                      help="with --depth-anything: the config whose depth net is filled (default delightmono_vitb)")
+  parser.add_argument("overrides", nargs="*", metavar="key=value", help="overrides of --config, e.g. model.vit.dim=384")
   parser.add_argument("--out", required=True, help="new checkpoint directory")
   parser.add_argument("--seed", type=int, default=0, help="initialises the parts that are not imported")
 
@@ -63,9 +74,31 @@ def import_weights(encoder_path=None, monodepth2_dir=None, seed: int = 0) -> dic
   return {group: _overlay(initial[group], variables) for group, variables in imported.items()}
 
 
+def import_depth_anything(path, cfg: config.Config, seed: int = 0) -> dict:
+  """-> ``{'depth': variables}``: ``cfg``'s ViT depth net with the file's encoder and decoder."""
+  if cfg.model.depth_backbone != "vit":
+    raise ValueError(f"import-weights --depth-anything: config {cfg.name!r} has model.depth_backbone="
+                     f"{cfg.model.depth_backbone!r}; it needs 'vit' (e.g. --config delightmono_vitb)")
+  depth_net = build_networks(cfg.model).depth
+  images = np.zeros((1, _INIT_SIZE, _INIT_SIZE, 3), np.float32)
+  initial = jax.jit(depth_net.init, static_argnames="train")(jax.random.key(seed), images, train=False)
+  params = from_depth_anything(load_state_dict(path), jax.tree.map(np.asarray, initial["params"]),
+                               what=f"Depth Anything file {str(path)!r} for config {cfg.name!r} (model.vit)",
+                               ignore_head=True)
+  return {"depth": {"params": params}}
+
+
 def run(args) -> int:
   check_new_directory(args.out)
-  groups = import_weights(args.encoder, args.monodepth2_dir, args.seed)
+  if args.depth_anything:
+    if args.encoder or args.monodepth2_dir:
+      raise ValueError("import-weights: --depth-anything fills the ViT depth net on its own; give it without "
+                       "--encoder and --monodepth2-dir")
+    groups = import_depth_anything(args.depth_anything, config.load_config(args.config, args.overrides), args.seed)
+  elif args.overrides:
+    raise ValueError(f"import-weights: config overrides {args.overrides} are only read with --depth-anything")
+  else:
+    groups = import_weights(args.encoder, args.monodepth2_dir, args.seed)
   save_variables(args.out, groups)
   print(f"wrote {args.out}: groups {', '.join(sorted(groups))}")
   return 0

@@ -55,7 +55,8 @@ def _set(tree, path, value):
   tree[path[-1]] = value
 
 
-def _listed(keys):
+def listed(keys) -> str:
+  """Up to 12 sorted keys, comma-separated, and how many more."""
   keys = sorted(keys)
   more = f" ... and {len(keys) - _LIST_LIMIT} more" if len(keys) > _LIST_LIMIT else ""
   return ", ".join(keys[:_LIST_LIMIT]) + more
@@ -83,9 +84,9 @@ def from_torch(state_dict: Mapping[str, np.ndarray], template: Mapping, torch_na
         mismatched.append(f"{key} got {got} expected {want}")
   problems = []
   if missing:
-    problems.append(f"missing keys: {_listed(missing)}")
+    problems.append(f"missing keys: {listed(missing)}")
   if unexpected:
-    problems.append(f"unexpected keys: {_listed(unexpected)}")
+    problems.append(f"unexpected keys: {listed(unexpected)}")
   if mismatched:
     problems.append(f"shape mismatch: {'; '.join(mismatched)}")
   if problems:
