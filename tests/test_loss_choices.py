@@ -94,11 +94,11 @@ def test_the_model_s_light_units_and_centre_range_reach_the_light_field():
 
 def test_the_defaults_keep_earlier_checkpoints_fingerprints_and_configs():
   cfg = config_lib.Config()
-  earlier_model = {k: v for k, v in dataclasses.asdict(config_lib.resolve(cfg).model).items()
-                   if k not in ("center_range", "light_units")}   # the model section before these fields existed
+  later = ("center_range", "light_units", "depth_backbone", "vit")   # the model section before these fields existed
+  earlier_model = {k: v for k, v in dataclasses.asdict(config_lib.resolve(cfg).model).items() if k not in later}
   earlier = hashlib.sha256(json.dumps(earlier_model, sort_keys=True).encode()).hexdigest()[:16]
-  assert config_lib.model_fingerprint(cfg) == earlier
-  for change in ({"light_units": "diagonal"}, {"center_range": 1.5}):
+  assert config_lib.model_fingerprint(cfg) == earlier == "16e1711654bd26ca"   # as before the ViT fields
+  for change in ({"light_units": "diagonal"}, {"center_range": 1.5}, {"depth_backbone": "vit"}):
     assert config_lib.model_fingerprint(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **change))) \
         != earlier
   old = config_lib.to_dict(cfg)   # an earlier config.json: center_range in the loss section
