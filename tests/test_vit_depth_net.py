@@ -108,8 +108,11 @@ def test_a_resnet_config_keeps_its_fingerprint_and_vit_settings_change_a_vit_one
 
 # ------------------------------------------------------------------------------------ import and training
 
-def _tiny_vit_cfg(workdir_name, max_steps, init_weights=""):
-  cfg = config.Config(name=workdir_name, model=_model_cfg("lora"))
+def _tiny_vit_cfg(workdir_name, max_steps, init_weights="", base="delightmono_vitb"):
+  """The shipped ViT-B config ``base`` at the tiny ViT's sizes, 64x64, batch 2."""
+  cfg = config.from_file(base)
+  cfg = dataclasses.replace(cfg, name=workdir_name, model=dataclasses.replace(cfg.model, vit=dataclasses.replace(
+      TINY_VIT, finetune=cfg.model.vit.finetune)))
   return dataclasses.replace(
       cfg, data=dataclasses.replace(cfg.data, height=SIZE, width=SIZE, augment=True),
       train=dataclasses.replace(cfg.train, batch_size=2, max_steps=max_steps, log_every=1, image_every=0,
@@ -189,3 +192,18 @@ def test_tiny_vit_config_trains_from_imported_weights_and_resumes_exactly(datase
   np.testing.assert_array_equal(trained["blocks_2"]["query"]["dense"]["kernel"],
                                 start["blocks_2"]["query"]["dense"]["kernel"])
   assert not np.array_equal(trained["blocks_2"]["fc1"]["lora_b"], start["blocks_2"]["fc1"]["lora_b"])
+
+
+@pytest.mark.slow
+def test_the_tiny_variant_of_monodepth2_vitb_trains_from_imported_weights(dataset, imported, tmp_path):
+  _, checkpoint = imported
+  cfg = _tiny_vit_cfg("md2_vit", 2, checkpoint, base="monodepth2_vitb")
+  assert not cfg.loss.use_degradation and cfg.model.vit.finetune == "lora"
+  result = loop.train(cfg, tmp_path / "md2", dataset, networks=_networks(cfg))
+  assert int(result.state.step) == 2 and all(np.isfinite(h["loss"]) for h in result.history)
+  start = load_variables(checkpoint)["depth"]["params"]
+  trained = jax.tree.map(np.asarray, jax.device_get(result.state.params["depth"]))
+  np.testing.assert_array_equal(trained["encoder"]["blocks_0"]["fc1"]["dense"]["kernel"],
+                                start["encoder"]["blocks_0"]["fc1"]["dense"]["kernel"])
+  assert not np.array_equal(trained["neck"]["refinenet1"]["out_conv"]["kernel"],
+                            start["neck"]["refinenet1"]["out_conv"]["kernel"])
