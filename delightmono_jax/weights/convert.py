@@ -10,8 +10,8 @@ from typing import Callable, Mapping
 import numpy as np
 
 TorchName = Callable[[tuple[str, ...]], str]
-_TO_FLAX = {4: (2, 3, 1, 0), 2: (1, 0)}   # torch axis order -> Flax, by kernel rank
-_TO_TORCH = {4: (3, 2, 0, 1), 2: (1, 0)}
+TO_FLAX = {4: (2, 3, 1, 0), 2: (1, 0)}   # torch axis order -> Flax, by kernel rank
+TO_TORCH = {4: (3, 2, 0, 1), 2: (1, 0)}
 _BATCH_NORM = (("weight", "params", "scale"), ("bias", "params", "bias"),
                ("running_mean", "batch_stats", "mean"), ("running_var", "batch_stats", "var"))
 _LIST_LIMIT = 12
@@ -37,7 +37,7 @@ def _plan(params, torch_name: TorchName):
       optional.add(f"{prefix}.num_batches_tracked")
       continue
     rank = len(leaves["kernel"].shape)
-    rows.append((f"{prefix}.weight", "params", path + ("kernel",), _TO_FLAX[rank]))
+    rows.append((f"{prefix}.weight", "params", path + ("kernel",), TO_FLAX[rank]))
     if "bias" in leaves:
       rows.append((f"{prefix}.bias", "params", path + ("bias",), None))
   return rows, optional
@@ -49,7 +49,7 @@ def _get(tree, path):
   return tree
 
 
-def _set(tree, path, value):
+def set_path(tree, path, value):
   for name in path[:-1]:
     tree = tree.setdefault(name, {})
   tree[path[-1]] = value
@@ -78,7 +78,7 @@ def from_torch(state_dict: Mapping[str, np.ndarray], template: Mapping, torch_na
   for key, col, path, order in rows:
     if key in state_dict:
       shape = tuple(_get(template[col], path).shape)
-      want = tuple(shape[i] for i in _TO_TORCH[len(shape)]) if order else shape
+      want = tuple(shape[i] for i in TO_TORCH[len(shape)]) if order else shape
       got = tuple(np.shape(state_dict[key]))
       if got != want:
         mismatched.append(f"{key} got {got} expected {want}")
@@ -94,7 +94,7 @@ def from_torch(state_dict: Mapping[str, np.ndarray], template: Mapping, torch_na
   variables = {}
   for key, col, path, order in rows:
     value = np.asarray(state_dict[key], dtype=np.float32)
-    _set(variables, (col,) + path, np.ascontiguousarray(value.transpose(order)) if order else value)
+    set_path(variables, (col,) + path, np.ascontiguousarray(value.transpose(order)) if order else value)
   return variables
 
 
@@ -105,7 +105,7 @@ def to_torch(variables: Mapping, torch_name: TorchName) -> dict[str, np.ndarray]
   state_dict = {}
   for key, col, path, order in rows:
     value = np.asarray(_get(variables[col], path), dtype=np.float32)
-    state_dict[key] = np.ascontiguousarray(value.transpose(_TO_TORCH[value.ndim])) if order else value
+    state_dict[key] = np.ascontiguousarray(value.transpose(TO_TORCH[value.ndim])) if order else value
   for key in optional:
     state_dict[key] = np.zeros((), np.int64)
   return state_dict

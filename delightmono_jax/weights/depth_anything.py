@@ -18,7 +18,7 @@ from typing import Iterator, Mapping
 
 import numpy as np
 
-from delightmono_jax.weights.convert import listed
+from delightmono_jax.weights.convert import TO_FLAX, TO_TORCH, listed, set_path
 
 DIALECTS = ("original", "hf", "hf_hub")
 _MASK_TOKENS = {"original": "pretrained.mask_token", "hf": "backbone.embeddings.mask_token",
@@ -120,9 +120,9 @@ def _rows(params: Mapping, dialect: str):
 
 
 def _to_torch_layout(value: np.ndarray) -> np.ndarray:
-  """Flax kernels -> torch: conv HWIO -> OIHW (and PatchUpsample's [k, k, out, in] -> [in, out, k, k]), dense
-  [in, out] -> [out, in]; other leaves as they are."""
-  return {4: lambda v: v.transpose(3, 2, 0, 1), 2: lambda v: v.T}.get(value.ndim, lambda v: v)(value)
+  """Flax kernels -> torch (``convert.TO_TORCH``): conv HWIO -> OIHW (and PatchUpsample's [k, k, out, in] ->
+  [in, out, k, k]), dense [in, out] -> [out, in]."""
+  return value.transpose(TO_TORCH[value.ndim])
 
 
 def _is_kernel(path: tuple) -> bool:
@@ -147,8 +147,8 @@ def from_depth_anything(state_dict: Mapping[str, np.ndarray], params: Mapping, w
   for path, key, qkv in rows:
     if key not in state_dict:
       continue
-    want = _to_torch_layout(np.zeros(np.shape(flat[path]), np.float32)).shape if _is_kernel(path) \
-        else tuple(np.shape(flat[path]))
+    shape = tuple(np.shape(flat[path]))
+    want = tuple(shape[i] for i in TO_TORCH[len(shape)]) if _is_kernel(path) else shape
     got = tuple(np.shape(state_dict[key]))
     if qkv is not None:
       got = (got[0] // 3,) + got[1:]
@@ -167,9 +167,11 @@ def from_depth_anything(state_dict: Mapping[str, np.ndarray], params: Mapping, w
     value = np.asarray(state_dict[key], np.float32)
     if qkv is not None:
       value = np.split(value, 3, axis=0)[qkv]
-    out[path] = np.ascontiguousarray(value.transpose({4: (2, 3, 1, 0), 2: (1, 0)}[value.ndim])) \
-        if _is_kernel(path) else value
-  return _nested(out)
+    out[path] = np.ascontiguousarray(value.transpose(TO_FLAX[value.ndim])) if _is_kernel(path) else value
+  tree = {}
+  for path, value in out.items():
+    set_path(tree, path, value)
+  return tree
 
 
 def to_depth_anything(params: Mapping, dialect: str = "hf") -> dict[str, np.ndarray]:
@@ -201,13 +203,3 @@ def to_depth_anything(params: Mapping, dialect: str = "hf") -> dict[str, np.ndar
 def _unused_keys(dialect: str) -> set[str]:
   return {_MASK_TOKENS[dialect]} | {f"{_UNUSED_UNIT[dialect].format(c)}.{leaf}" for c in "12" for leaf in ("weight",
                                                                                                          "bias")}
-
-
-def _nested(flat: dict) -> dict:
-  tree = {}
-  for path, value in flat.items():
-    node = tree
-    for name in path[:-1]:
-      node = node.setdefault(name, {})
-    node[path[-1]] = value
-  return tree
