@@ -1,4 +1,6 @@
 """Timing helpers shared by the benchmark scripts (jit, warm-up, block until ready, median of repeats)."""
+import ctypes
+import ctypes.util
 import resource
 import statistics
 import time
@@ -20,9 +22,20 @@ def time_fn(fn, *args, repeats: int = 5, warmup: int = 1) -> float:
   return statistics.median(times)
 
 
+def release_free_heap() -> None:
+  """Hands the C heap's free pages back to the OS (glibc ``malloc_trim``; nothing elsewhere). Between the steps of
+  one process: each frees its working set, but glibc keeps freed blocks under its mmap threshold, so without this
+  several large steps' peaks add up (the 256x320 batch 12 side-by-side ran out of 24 GiB)."""
+  name = ctypes.util.find_library("c")
+  libc = ctypes.CDLL(name) if name else None
+  if libc is not None and hasattr(libc, "malloc_trim"):
+    libc.malloc_trim(0)
+
+
 def alternating_times(fns: dict, rounds: int) -> tuple[dict, dict]:
   """Wall and process CPU seconds of each of ``fns`` (name -> zero-argument step), one call of each per round and
-  the order rotated every round, so that a change of machine load affects all of them alike."""
+  the order rotated every round, so that a change of machine load affects all of them alike. The free heap goes
+  back to the OS after each call, off the clock (``release_free_heap``)."""
   times = {name: [] for name in fns}
   cpu_times = {name: [] for name in fns}
   names = list(fns)
@@ -32,6 +45,7 @@ def alternating_times(fns: dict, rounds: int) -> tuple[dict, dict]:
       cpu_start = time.process_time()
       times[name].append(time_fn(fns[name], repeats=1, warmup=0))
       cpu_times[name].append(time.process_time() - cpu_start)
+      release_free_heap()
   return times, cpu_times
 
 

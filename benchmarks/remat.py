@@ -10,7 +10,7 @@ those without rematerialisation (the targets: temp <= 0.60, time <= 1.3).
 import argparse
 import statistics
 
-from benchmarks.common import alternating_times, step_time_text, time_fn  # first: XLA flags
+from benchmarks.common import alternating_times, release_free_heap, step_time_text, time_fn  # first: XLA flags
 import jax
 from benchmarks.train_step import CONFIGS, JaxStep, load, parse_size
 from delightmono_jax.models.layers import REMAT_POLICIES
@@ -33,6 +33,7 @@ def measure_size(name: str, height: int, width: int, batch_size: int, steps: int
   for policy, run in runs.items():
     time_fn(run, repeats=1, warmup=0)   # the first call of a compiled step allocates
     first_losses[policy] = run.loss
+    release_free_heap()
   times, _ = alternating_times(runs, steps)
   base_temp = runs["none"].memory.temp_size_in_bytes
   base_time = statistics.median(times["none"])

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from benchmarks.common import (alternating_times, flops_of, matmul_flops_per_second,  # first: XLA flags
-                               peak_rss_mib, step_time_text)
+                               peak_rss_mib, release_free_heap, step_time_text)
 import jax
 from delightmono_jax import config, models
 from delightmono_jax.train import loss_terms, optimizer, state as state_lib, step as step_lib
@@ -152,11 +152,13 @@ def measure_size(height: int, width: int, batch_size: int, args) -> None:
   for variant in () if args.no_torch else ("baseline", *args.torch_variants):
     start = time.perf_counter()
     fns[f"torch {variant}"] = TorchStep(variant, height, width, batch_size)
+    release_free_heap()
     print(f"  torch {variant:12s} build + 1 FLOP-counted step {time.perf_counter() - start:6.1f} s, "
           f"{fns[f'torch {variant}'].flops / 1e9:.1f} GFLOP/step (conv/matmul only, FlopCounterMode)")
   for fn in fns.values():
     for _ in range(args.warmup):
       jax.block_until_ready(fn())
+      release_free_heap()
   matmul = matmul_flops_per_second()
   print(f"  f32 matmul 2048^3 (jnp): {matmul / 1e9:.1f} GFLOP/s ({load()})")
   times, cpu_times = alternating_times(fns, args.steps)
