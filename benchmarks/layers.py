@@ -1,5 +1,6 @@
-"""The encoders' max pool and batch norm (fwd + bwd, jit) against flax's ``nn.max_pool`` / ``nn.BatchNorm``, and
-the train step's squared gradient norm (``xla_cpu.sum_of_squares``) against ``jnp.sum(x * x)``.
+"""The encoders' max pool and batch norm (fwd + bwd, jit) against flax's ``nn.max_pool`` / ``nn.BatchNorm``, the
+border padding of the padded convolutions (``xla_cpu.pad_spatial``, fwd + bwd) against ``jnp.pad``, and the train
+step's squared gradient norm (``xla_cpu.sum_of_squares``) against ``jnp.sum(x * x)``.
 
 At the shapes of the ResNet-18 encoders at 128x160 (depth net batch 4, pose net batch 8) and of their kernels,
 side by side in one process. Run: python -m benchmarks.layers [--repeats 7]
@@ -12,9 +13,11 @@ import jax.numpy as jnp
 
 from benchmarks.common import time_fn
 from delightmono_jax.models.layers import BatchNorm
-from delightmono_jax.xla_cpu import max_pool_3x3_stride2, sum_of_squares
+from delightmono_jax.xla_cpu import max_pool_3x3_stride2, pad_spatial, sum_of_squares
 
 SHAPES = ((8, 64, 80, 64), (4, 64, 80, 64), (8, 32, 40, 64), (4, 32, 40, 64), (8, 16, 20, 128), (4, 4, 5, 512))
+# (shape, pad, mode): the reflectance net's 9x9 input conv and 3x3 convs, the depth decoder's finest 3x3 conv
+PADS = (((4, 128, 160, 4), 4, "edge"), ((4, 128, 160, 64), 1, "edge"), ((4, 128, 160, 16), 1, "reflect"))
 KERNELS = ((3, 3, 512, 512), (3, 3, 256, 256), (3, 3, 64, 64), (512,))
 
 
@@ -53,6 +56,14 @@ def main():
       seconds = time_fn(grads[name], variables["params"], variables["batch_stats"], x, g, repeats=args.repeats)
       row.append(f"{name} {1e3 * seconds:.2f}")
     print(f"  {str(shape):18s} " + ", ".join(row))
+  print("border padding, fwd + bwd, ms")
+  for shape, pad, mode in PADS:
+    x = jax.random.normal(jax.random.PRNGKey(4), shape)
+    forms = {"jnp.pad": lambda y: jnp.pad(y, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode=mode),
+             "pad_spatial": lambda y: pad_spatial(y, pad, mode)}
+    g = jax.random.normal(jax.random.PRNGKey(5), forms["jnp.pad"](x).shape)
+    print(f"  {str(shape):18s} {pad} {mode:7s} " + ", ".join(
+        f"{name} {1e3 * time_fn(pool_grad(fn), x, g, repeats=args.repeats):.2f}" for name, fn in forms.items()))
   squares = {"jnp.sum(x * x)": jax.jit(lambda x: jnp.sum(x * x)), "sum_of_squares": jax.jit(sum_of_squares)}
   print("squared norm of a kernel, ms")
   for shape in KERNELS:

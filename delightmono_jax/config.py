@@ -154,8 +154,9 @@ class TrainConfig:
                                          # sigmoid's 0.1-100 range then holds depths of 10-10000 mm
   # Rematerialisation (docs/networks.md, "Memory"): "none", or the jax.checkpoint policy for each residual block
   # of the three encoders and each layer of the reflectance net, whose activations the backward pass then
-  # recomputes: "nothing_saveable" (all of them), "dots_saveable" (keeps the convolutions' outputs). Same
-  # parameters, same result; not part of the model, so a run may resume with another setting.
+  # recomputes: "nothing_saveable" (all of them), "dots_saveable" (keeps the convolutions' outputs); and the
+  # reflectance net's backward as a pass of its own after the other groups'. Same parameters, same result; not part
+  # of the model, so a run may resume with another setting.
   remat: str = "none"
 
 

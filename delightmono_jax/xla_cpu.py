@@ -86,9 +86,37 @@ def max_pool_3x3_stride2(x):
   return functools.reduce(jnp.maximum, [columns[:, i:i + 2 * out_h - 1:2] for i in range(3)])
 
 
+def _pad_axis(x, p, axis, mode):
+  n = x.shape[axis]
+  if mode == "reflect" and p >= n:   # numpy's repeated reflection, only on maps no wider than the padding
+    return jnp.pad(x, [(p, p) if a == axis else (0, 0) for a in range(x.ndim)], mode="reflect")
+  take = lambda start, stop: jax.lax.slice_in_dim(x, start, stop, axis=axis)
+  if mode == "edge":
+    before = jnp.repeat(take(0, 1), p, axis=axis)
+    after = jnp.repeat(take(n - 1, n), p, axis=axis)
+  else:
+    before = jax.lax.rev(take(1, p + 1), (axis,))
+    after = jax.lax.rev(take(n - p - 1, n - 1), (axis,))
+  return jnp.concatenate([before, x, after], axis=axis)
+
+
+def pad_spatial(x: jax.Array, p: int, mode: str) -> jax.Array:
+  """``jnp.pad(x, ((0, 0), (p, p), (p, p), (0, 0)), mode)`` on ``[B, H, W, C]`` for ``mode`` "edge" or "reflect", as
+  slices and concatenations.
+
+  The same values; but jnp.pad's transpose builds all-zero padded maps that depend on no input, which XLA
+  schedules at the start of the step and keeps live to the end (four of the reflectance net's 64-channel maps,
+  967 MiB at 256x320 batch 12: benchmarks/RESULTS.md, "Rematerialisation"). This one's transpose is slices and
+  sums of the cotangent.
+  """
+  if mode not in ("edge", "reflect"):
+    raise ValueError(f"pad_spatial mode {mode!r}: expected 'edge' or 'reflect'")
+  return _pad_axis(_pad_axis(x, p, 1, mode), p, 2, mode)
+
+
 def box_mean_3x3(x: jax.Array) -> jax.Array:
   """3x3 mean with reflection padding 1 on ``[B, H, W, C]`` (same size out), as two separable window sums."""
-  x = jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect")
+  x = pad_spatial(x, 1, "reflect")
   x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 3, 1, 1), (1, 1, 1, 1), "VALID")
   x = jax.lax.reduce_window(x, 0.0, jax.lax.add, (1, 1, 3, 1), (1, 1, 1, 1), "VALID")
   return x / 9.0

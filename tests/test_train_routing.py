@@ -3,6 +3,8 @@
 Gradients run eagerly: on tiny inputs op-by-op dispatch is far cheaper than compiling each variant with jit
 (the jitted step itself is exercised by test_train_step.py).
 """
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -144,3 +146,26 @@ def test_each_term_reaches_exactly_the_groups_the_paper_gives_it():
     scale = max(float(np.abs(y).max()) for y in jax.tree.leaves(weighted[group]))
     for x, y in zip(jax.tree.leaves(routed[group]), jax.tree.leaves(weighted[group]), strict=True):
       np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=0, atol=1e-3 * scale)
+
+
+def test_the_deferred_reflectance_backward_changes_no_gradient_loss_or_statistic():
+  """With ``train.remat`` the reflectance group's gradient is a second pass that recomputes its net (step.py):
+  every group's gradient, the loss, each term and the statistics are those of the one routed backward, jitted
+  too (the optimisation barrier ordering the passes is an XLA op). ``L_rec`` over all scales reads every depth.
+  """
+  cfg, networks, variables = tiny_setup(reconstruction_scales="all", **DISTINCT_WEIGHTS)
+  deferred = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat="nothing_saveable"))
+  assert step_lib.defers_reflectance_backward(deferred) and not step_lib.defers_reflectance_backward(cfg)
+  params, stats = split_variables(variables)
+  batch, rng = random_batch(), jax.random.PRNGKey(7)
+  jitted = jax.jit(step_lib.routed_gradients, static_argnums=(4, 5))
+  for run in (step_lib.routed_gradients, jitted):
+    *one, one_grads = run(params, stats, batch, rng, networks, cfg)
+    *two, two_grads = run(params, stats, batch, rng, networks, deferred)
+    _assert_trees_close(one, two, atol=1e-6, rtol=1e-5)
+    assert any(float(jnp.abs(x).max()) > 0 for x in jax.tree.leaves(two_grads["reflectance"]))
+    # float32 reordering moves a gradient by up to ~1e-5 of its group's largest; a lost weight or a leaking
+    # crossing moves it by the size of a term's share
+    for group in one_grads:
+      scale = max(float(jnp.abs(x).max()) for x in jax.tree.leaves(one_grads[group]))
+      _assert_trees_close(one_grads[group], two_grads[group], atol=1e-4 * scale, rtol=0)

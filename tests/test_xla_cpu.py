@@ -1,13 +1,14 @@
 """The XLA:CPU forms of standard operations against their plain definitions: the matrix-vector sums against float64
 numpy and their non-finite propagation (the train step's guard), training-mode batch norm with its hand-written
-gradient against numpy and autodiff, the separable box filter against nine shifted slices."""
+gradient against numpy and autodiff, the separable box filter against nine shifted slices, the border padding against
+jnp.pad."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from delightmono_jax.xla_cpu import batch_norm_train, box_mean_3x3, column_sum, sum_of_squares
+from delightmono_jax.xla_cpu import batch_norm_train, box_mean_3x3, column_sum, pad_spatial, sum_of_squares
 
 
 @pytest.mark.parametrize("shape", [(), (7,), (5, 3), (3, 3, 6, 4), (1, 1, 16, 32)])
@@ -80,3 +81,21 @@ def test_box_mean_is_the_mean_of_the_nine_reflection_padded_neighbours_and_diffe
   expected = sum(padded[:, i:i + 5, j:j + 7] for i in range(3) for j in range(3)) / 9.0
   np.testing.assert_allclose(box_mean_3x3(jnp.asarray(x)), expected, rtol=1e-5, atol=1e-6)
   check_grads(box_mean_3x3, (jnp.asarray(x),), order=1, modes=["rev"], atol=1e-2, rtol=1e-2)
+
+
+@pytest.mark.parametrize("mode", ["edge", "reflect"])
+@pytest.mark.parametrize("p", [1, 4])
+@pytest.mark.parametrize("height", [1, 2, 7])   # maps no taller than the padding: the decoders' coarsest on tiny inputs
+def test_pad_spatial_is_jnp_pad_in_value_and_gradient(mode, p, height):
+  x = jax.random.normal(jax.random.key(0), (2, height, 9, 3))
+  reference = lambda y: jnp.pad(y, ((0, 0), (p, p), (p, p), (0, 0)), mode=mode)
+  np.testing.assert_array_equal(np.asarray(pad_spatial(x, p, mode)), np.asarray(reference(x)))
+  cotangent = jax.random.normal(jax.random.key(1), reference(x).shape)
+  ours = jax.vjp(lambda y: pad_spatial(y, p, mode), x)[1](cotangent)[0]
+  np.testing.assert_allclose(np.asarray(ours), np.asarray(jax.vjp(reference, x)[1](cotangent)[0]), atol=1e-5)
+  check_grads(lambda y: pad_spatial(y, p, mode), (x,), order=1, modes=["rev"])
+
+
+def test_pad_spatial_refuses_an_unknown_mode():
+  with pytest.raises(ValueError, match="'wrap'"):
+    pad_spatial(jnp.zeros((1, 4, 4, 1)), 1, "wrap")

@@ -6,7 +6,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from delightmono_jax.xla_cpu import batch_norm_train
+from delightmono_jax.xla_cpu import batch_norm_train, pad_spatial
 
 # torchvision's ResNet init: kaiming_normal_(mode="fan_out", nonlinearity="relu") (jax "normal" is untruncated).
 KAIMING_FAN_OUT = nn.initializers.variance_scaling(2.0, "fan_out", "normal")
@@ -76,8 +76,9 @@ class BatchNorm(nn.Module):
 
 
 class PaddedConv(nn.Module):
-  """Same-size convolution whose border is padded by ``mode`` (jnp.pad: "reflect" = torch ReflectionPad2d,
-  "edge" = torch padding_mode="replicate") instead of zeros; odd ``kernel_size``; [B,H,W,C] -> [B,H,W,F]."""
+  """Same-size convolution whose border is padded by ``mode`` (``xla_cpu.pad_spatial``: "reflect" = torch
+  ReflectionPad2d, "edge" = torch padding_mode="replicate") instead of zeros; odd ``kernel_size``;
+  [B,H,W,C] -> [B,H,W,F]."""
   features: int
   kernel_size: int = 3
   mode: str = "reflect"
@@ -85,8 +86,7 @@ class PaddedConv(nn.Module):
 
   @nn.compact
   def __call__(self, x):
-    p = self.kernel_size // 2
-    x = jnp.pad(x, ((0, 0), (p, p), (p, p), (0, 0)), mode=self.mode)
+    x = pad_spatial(x, self.kernel_size // 2, self.mode)
     return nn.Conv(self.features, (self.kernel_size, self.kernel_size), padding="VALID",
                    kernel_init=TORCH_CONV_INIT, dtype=self.dtype, param_dtype=jnp.float32, name="conv")(x)
 

@@ -86,6 +86,26 @@ def _min_reprojection_loss(sources, target, depth, transforms, K, automask, ssim
   return masks.masked_mean(error, pixel_valid)
 
 
+def reconstruction_term(reflectance, light, disps, batch, cfg, stop) -> jax.Array:
+  """``L_rec``: the photometric error of ``R * L * A(D)`` against the un-jittered target, averaged over the depths
+  (full resolution, through ``stop``) of the scales of ``loss.reconstruction_scales``."""
+  loss_cfg = cfg.loss
+  frames = to_float(batch["images"])
+  fov = masks.field_of_view(batch)
+  target_valid = _photometric_masks(frames, fov, loss_cfg)[0]
+  _, height, width, _ = frames[:, 0].shape
+  scales = tuple(cfg.model.scales) if loss_cfg.reconstruction_scales == "all" else tuple(cfg.model.scales)[:1]
+  normalise = loss_cfg.attenuation_depth == "mean_normalised"
+  errors = []
+  for s in scales:
+    depth = stop(metrics.full_resolution_depth(disps[s], cfg.model.min_depth, cfg.model.max_depth, height, width))
+    composed = illumination.ird_compose(reflectance, light, depth, loss_cfg.beta, loss_cfg.attenuation_sign, fov,
+                                        normalise)
+    errors.append(masks.masked_mean(losses.photometric_error(composed, frames[:, 0], loss_cfg.ssim_weight),
+                                    masks.inside_windows(target_valid)))
+  return sum(errors) / len(errors)
+
+
 def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool = True) -> dict:
   """Scalar terms of the enabled losses, averaged over the scales where a term has scales.
 
@@ -106,11 +126,10 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
     refl = stop(outputs["reflectance"])
     refl_target, refl_sources = refl[0], refl[1:]
   _, height, width, _ = target.shape
-  pe_image, pe_refl, smooth, depths = [], [], [], []
+  pe_image, pe_refl, smooth = [], [], []
   for i, s in enumerate(scales):
     disp = outputs["disps"][s]
     depth = metrics.full_resolution_depth(disp, cfg.model.min_depth, cfg.model.max_depth, height, width)
-    depths.append(depth)   # the finest scale's is the IRD model's D
     if loss_cfg.use_pe_image:
       pe_image.append(_min_reprojection_loss(sources, target, depth, transforms, K, loss_cfg.automask,
                                              loss_cfg.ssim_weight, rngs[2 * i], valid))
@@ -124,15 +143,9 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   for name, values in (("pe_image", pe_image), ("pe_reflectance", pe_refl), ("smoothness", smooth)):
     if values:
       terms[name] = sum(values) / len(values)
-  sign, beta = loss_cfg.attenuation_sign, loss_cfg.beta
-  normalise = loss_cfg.attenuation_depth == "mean_normalised"
   if loss_cfg.use_reconstruction:
-    recon_depths = depths if loss_cfg.reconstruction_scales == "all" else depths[:1]
-    terms["reconstruction"] = sum(
-        masks.masked_mean(losses.photometric_error(
-            illumination.ird_compose(outputs["reflectance"][0], outputs["light"], stop(d), beta, sign, fov, normalise),
-            target, loss_cfg.ssim_weight), masks.inside_windows(valid[0])) for d in recon_depths
-    ) / len(recon_depths)
+    terms["reconstruction"] = reconstruction_term(outputs["reflectance"][0], outputs["light"], outputs["disps"],
+                                                  batch, cfg, stop)
   if loss_cfg.use_ratio:
     ratio = dict(hi=loss_cfg.ratio_hi, lo=loss_cfg.ratio_lo, eps=loss_cfg.ratio_eps, mask=fov,
                  grey=loss_cfg.ratio_image)

@@ -1,10 +1,12 @@
-"""The joint train step: the model's forward, the loss terms by name, one backward, per-group updates.
+"""The joint train step: the model's forward, the loss terms by name, the routed backward, per-group updates.
 
 ``stop_gradient`` routing (see ``loss_terms``) makes one ``jax.grad`` of the summed loss give each parameter group
 exactly the gradient of its own terms; ``tests/test_train_routing.py`` proves it against ``jax.grad`` of each group's
-loss alone. A step whose loss or gradient is not finite leaves params, statistics and optimiser state unchanged (the
-step counter still advances past the batch) and its metrics say which term or group failed; a group's gradient counts
-as finite when its squared norm is, which one pass gives for both the check and the ``grad_norm`` metric.
+loss alone. With ``train.remat`` the reflectance group's gradient is a pass of its own, for memory
+(``routed_gradients``). A step whose loss or gradient is not finite leaves params, statistics and optimiser state
+unchanged (the step counter still advances past the batch) and its metrics say which term or group failed; a group's
+gradient counts as finite when its squared norm is, which one pass gives for both the check and the ``grad_norm``
+metric.
 """
 import functools
 
@@ -23,22 +25,78 @@ from delightmono_jax.train.state import TrainState, merge_variables
 from delightmono_jax.xla_cpu import compiler_options, sum_of_squares
 
 
-def model_outputs(networks, cfg, variables, batch: dict, train: bool) -> tuple[dict, dict]:
+def model_outputs(networks, cfg, variables, batch: dict, train: bool, reflectance=None) -> tuple[dict, dict]:
   """The model's forward on a training batch: the jittered frames in, what the enabled terms read out (``T`` from
-  the ground-truth poses under ``train.pose_source = "ground_truth"``)."""
+  the ground-truth poses under ``train.pose_source = "ground_truth"``; ``reflectance``, if given, as computed)."""
   transforms = None
   if cfg.train.pose_source == "ground_truth":
     transforms = geometry.relative_transforms(batch["pose_gt"], cfg.train.ground_truth_pose_scale)
   return delightmono.forward(networks, cfg.model, variables, batch["images_aug"], train,
-                             delightmono.Needs.for_training(cfg), transforms=transforms, fov=field_of_view(batch))
+                             delightmono.Needs.for_training(cfg), transforms=transforms, reflectance=reflectance,
+                             fov=field_of_view(batch))
+
+
+def _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed, reflectance=None):
+  outputs, new_stats = model_outputs(networks, cfg, merge_variables(params, batch_stats), batch, True, reflectance)
+  terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed)
+  total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS)
+  return total, (terms, {**batch_stats, **new_stats}, outputs)
 
 
 def loss_and_aux(params, batch_stats, batch, rng, networks, cfg, routed: bool = True):
   """-> (total routed loss, (terms, new batch_stats)). ``routed=False`` drops the crossing stop-gradients (tests)."""
-  outputs, new_stats = model_outputs(networks, cfg, merge_variables(params, batch_stats), batch, train=True)
-  terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed)
-  total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS)
-  return total, (terms, {**batch_stats, **new_stats})
+  total, (terms, new_stats, _) = _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed)
+  return total, (terms, new_stats)
+
+
+def defers_reflectance_backward(cfg) -> bool:
+  """With ``train.remat``, the reflectance group's gradient is a second pass after the other groups' (below)."""
+  return cfg.train.remat != "none" and cfg.loss.use_reconstruction
+
+
+def _reflectance_forward(reflectance_params, batch, networks, cfg, which):
+  outputs, _ = delightmono.forward(networks, cfg.model, {"reflectance": {"params": reflectance_params}},
+                                   batch["images_aug"], True, delightmono.Needs(depth=False, reflectance=which))
+  return outputs["reflectance"]
+
+
+def _reflectance_gradient(reflectance_params, outputs, batch, networks, cfg):
+  """The gradient of ``w_rec * L_rec``, the reflectance group's only term, recomputing the target's reflectance
+  with the light field and depths of ``outputs`` as constants (the routed step's ``D`` and ``L`` carry none of it)."""
+  def loss(p):
+    return cfg.loss.w_reconstruction * loss_terms.reconstruction_term(
+        _reflectance_forward(p, batch, networks, cfg, "target")[0], outputs["light"], outputs["disps"], batch, cfg,
+        jax.lax.stop_gradient)
+  return jax.grad(loss)(reflectance_params)
+
+
+def routed_gradients(params, batch_stats, batch, rng, networks, cfg):
+  """-> (total, terms, new batch_stats, grads): each group's gradient of its own terms (``loss_terms``).
+
+  One backward of the routed sum, or with ``defers_reflectance_backward`` three passes, each ordered after the
+  previous by an optimisation barrier: the reflectances without a gradient; the other groups' forward and backward;
+  the target's reflectance recomputed, and its net's backward. The full-resolution reflectance net's activations are
+  then never live beside the other networks' (docs/networks.md, "Memory"); the gradients are the same
+  (``tests/test_train_routing.py``). On XLA:CPU the barriers survive only with ``xla_cpu.compiler_options``, which
+  the step compiles with under ``train.remat``.
+  """
+  if not defers_reflectance_backward(cfg):
+    (total, (terms, new_stats)), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(
+        params, batch_stats, batch, rng, networks, cfg)
+    return total, terms, new_stats, grads
+  which = delightmono.Needs.for_training(cfg).reflectance
+  reflectance, batch = jax.lax.optimization_barrier(
+      (_reflectance_forward(params["reflectance"], batch, networks, cfg, which), batch))
+  others = {g: p for g, p in params.items() if g != "reflectance"}
+  (total, (terms, new_stats, outputs)), grads = jax.value_and_grad(
+      lambda o: _loss_terms_outputs({**o, "reflectance": params["reflectance"]}, batch_stats, batch, rng, networks,
+                                    cfg, True, reflectance), has_aux=True)(others)
+  # all of the second pass's results through the barrier: XLA would otherwise compute some of the loss values
+  # late, keeping the warps and activations they read live through the third pass
+  total, terms, new_stats, outputs, grads, batch = jax.lax.optimization_barrier(
+      (total, terms, new_stats, outputs, grads, batch))
+  grads["reflectance"] = _reflectance_gradient(params["reflectance"], outputs, batch, networks, cfg)
+  return total, terms, new_stats, grads
 
 
 def _squared_norm(tree) -> jax.Array:
@@ -48,8 +106,7 @@ def _squared_norm(tree) -> jax.Array:
 
 def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[TrainState, dict]:
   rng = jax.random.fold_in(state.rng, state.step)
-  grad_fn = jax.value_and_grad(loss_and_aux, has_aux=True)
-  (total, (terms, new_stats)), grads = grad_fn(state.params, state.batch_stats, batch, rng, networks, cfg)
+  total, terms, new_stats, grads = routed_gradients(state.params, state.batch_stats, batch, rng, networks, cfg)
   squared_norms = {g: _squared_norm(grads[g]) for g in grads}
   grads_finite = {g: jnp.isfinite(v) for g, v in squared_norms.items()}
   terms_finite = {name: jnp.isfinite(value) for name, value in terms.items()}
