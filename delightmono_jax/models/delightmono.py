@@ -106,7 +106,7 @@ def _reflectances(networks, variables, frames, which, train):
 
 
 def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool, needs: Needs, *,
-            transforms=None, reflectance=None, fov=None) -> tuple[dict, dict]:
+            transforms=None, fov=None) -> tuple[dict, dict]:
   """Runs the networks ``needs`` asks for on ``frames``.
 
   Args:
@@ -118,7 +118,6 @@ def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool
     train: batch statistics from the batch (and returned updated) or the running ones.
     transforms: ``[S, B, 4, 4]`` target -> source transforms returned as ``T`` without the pose net (ground-truth
       poses).
-    reflectance: the reflectances ``needs`` asks for, returned without the reflectance net (computed already).
     fov: the field of view ``[B, H, W, 1]`` (1 inside; default all ones), where the degraded image is built.
 
   Returns ``(outputs, batch_stats)``: outputs, where needed, ``disps {s: [B, H / 2^s, W / 2^s, 1]}`` (sigmoid; the
@@ -137,9 +136,7 @@ def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool
     outputs["T"], stats["pose"] = _poses(networks, variables, frames, needs.pose_offsets, train)
   elif transforms is not None:
     outputs["T"] = transforms
-  if reflectance is not None:
-    outputs["reflectance"] = reflectance
-  elif needs.reflectance != "none":
+  if needs.reflectance != "none":
     outputs["reflectance"] = _reflectances(networks, variables, frames, needs.reflectance, train)
   if needs.light:
     raw, stats["illumination"] = _apply(networks.illumination, variables["illumination"], frames[:, 0], train)

@@ -25,19 +25,19 @@ from delightmono_jax.train.state import TrainState, merge_variables
 from delightmono_jax.xla_cpu import compiler_options, sum_of_squares
 
 
-def model_outputs(networks, cfg, variables, batch: dict, train: bool, reflectance=None) -> tuple[dict, dict]:
+def model_outputs(networks, cfg, variables, batch: dict, train: bool) -> tuple[dict, dict]:
   """The model's forward on a training batch: the jittered frames in, what the enabled terms read out (``T`` from
-  the ground-truth poses under ``train.pose_source = "ground_truth"``; ``reflectance``, if given, as computed)."""
+  the ground-truth poses under ``train.pose_source = "ground_truth"``)."""
   transforms = None
   if cfg.train.pose_source == "ground_truth":
     transforms = geometry.relative_transforms(batch["pose_gt"], cfg.train.ground_truth_pose_scale)
   return delightmono.forward(networks, cfg.model, variables, batch["images_aug"], train,
-                             delightmono.Needs.for_training(cfg), transforms=transforms, reflectance=reflectance,
+                             delightmono.Needs.for_training(cfg), transforms=transforms,
                              fov=field_of_view(batch))
 
 
-def _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed, reflectance=None):
-  outputs, new_stats = model_outputs(networks, cfg, merge_variables(params, batch_stats), batch, True, reflectance)
+def _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed):
+  outputs, new_stats = model_outputs(networks, cfg, merge_variables(params, batch_stats), batch, True)
   terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed)
   total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS)
   return total, (terms, {**batch_stats, **new_stats}, outputs)
@@ -54,10 +54,10 @@ def defers_reflectance_backward(cfg) -> bool:
   return cfg.train.remat != "none" and cfg.loss.use_reconstruction
 
 
-def _reflectance_forward(reflectance_params, batch, networks, cfg, which):
+def _target_reflectance(reflectance_params, batch, networks, cfg):
   outputs, _ = delightmono.forward(networks, cfg.model, {"reflectance": {"params": reflectance_params}},
-                                   batch["images_aug"], True, delightmono.Needs(depth=False, reflectance=which))
-  return outputs["reflectance"]
+                                   batch["images_aug"], True, delightmono.Needs(depth=False, reflectance="target"))
+  return outputs["reflectance"][0]
 
 
 def _reflectance_gradient(reflectance_params, outputs, batch, networks, cfg):
@@ -65,7 +65,7 @@ def _reflectance_gradient(reflectance_params, outputs, batch, networks, cfg):
   with the light field and depths of ``outputs`` as constants (the routed step's ``D`` and ``L`` carry none of it)."""
   def loss(p):
     return cfg.loss.w_reconstruction * loss_terms.reconstruction_term(
-        _reflectance_forward(p, batch, networks, cfg, "target")[0], outputs["light"], outputs["disps"], batch, cfg,
+        _target_reflectance(p, batch, networks, cfg), outputs["light"], outputs["disps"], batch, cfg,
         jax.lax.stop_gradient)
   return jax.grad(loss)(reflectance_params)
 
@@ -73,24 +73,21 @@ def _reflectance_gradient(reflectance_params, outputs, batch, networks, cfg):
 def routed_gradients(params, batch_stats, batch, rng, networks, cfg):
   """-> (total, terms, new batch_stats, grads): each group's gradient of its own terms (``loss_terms``).
 
-  One backward of the routed sum, or with ``defers_reflectance_backward`` three passes, each ordered after the
-  previous by an optimisation barrier: the reflectances without a gradient; the other groups' forward and backward;
-  the target's reflectance recomputed, and its net's backward. The full-resolution reflectance net's activations are
+  One backward of the routed sum, or with ``defers_reflectance_backward`` two passes, the second ordered after the
+  first by an optimisation barrier: the other groups' forward and backward (the reflectance net's forward in it
+  without a gradient); the target's reflectance recomputed, and its net's backward. The full-resolution reflectance net's activations are
   then never live beside the other networks' (docs/networks.md, "Memory"); the gradients are the same
-  (``tests/test_train_routing.py``). On XLA:CPU the barriers survive only with ``xla_cpu.compiler_options``, which
+  (``tests/test_train_routing.py``). On XLA:CPU the barrier survives only with ``xla_cpu.compiler_options``, which
   the step compiles with under ``train.remat``.
   """
   if not defers_reflectance_backward(cfg):
     (total, (terms, new_stats)), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(
         params, batch_stats, batch, rng, networks, cfg)
     return total, terms, new_stats, grads
-  which = delightmono.Needs.for_training(cfg).reflectance
-  reflectance, batch = jax.lax.optimization_barrier(
-      (_reflectance_forward(params["reflectance"], batch, networks, cfg, which), batch))
   others = {g: p for g, p in params.items() if g != "reflectance"}
   (total, (terms, new_stats, outputs)), grads = jax.value_and_grad(
       lambda o: _loss_terms_outputs({**o, "reflectance": params["reflectance"]}, batch_stats, batch, rng, networks,
-                                    cfg, True, reflectance), has_aux=True)(others)
+                                    cfg, True), has_aux=True)(others)
   # all of the second pass's results through the barrier: XLA would otherwise compute some of the loss values
   # late, keeping the warps and activations they read live through the third pass
   total, terms, new_stats, outputs, grads, batch = jax.lax.optimization_barrier(
