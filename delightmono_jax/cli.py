@@ -4,10 +4,12 @@ Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int`
 when their command runs, so ``delightmono --help`` stays fast. A user's mistake (``ValueError``, which
 ``errors.UserError`` is, an ``OSError`` such as a missing or unwritable file, or ``errors.TrainingFailed``) ends the
 command with one line ``delightmono COMMAND: error: MESSAGE`` and exit code 2; anything else is a bug and keeps its
-traceback, as every error does with ``--debug``.
+traceback, as every error does with ``--debug``. Ctrl-C (and a training run's SIGTERM) ends it with exit code 128 +
+the signal's number.
 """
 import argparse
 import importlib
+import signal
 import sys
 
 import delightmono_jax
@@ -75,6 +77,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv[1:])
     try:
       return module.run(args) or 0
+    except KeyboardInterrupt as stopped:   # what was saved, the loop has said
+      if debug:
+        raise
+      print(f"delightmono {name}: {str(stopped) or 'interrupted'}", file=sys.stderr)
+      return 128 + getattr(stopped, "signum", signal.SIGINT)
     except USER_ERRORS as error:
       if debug:
         raise

@@ -1,6 +1,8 @@
 """The training loop on a tiny dataset: exact resume, refusal of another model config, the non-finite guard."""
 import dataclasses
 import json
+import os
+import signal
 
 import jax
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 
 from delightmono_jax import config as config_lib
 from delightmono_jax.models import init_variables
-from delightmono_jax.train import loop
+from delightmono_jax.train import interrupt, loop
 from delightmono_jax.train.checkpoint import CheckpointMismatchError, restore_for_inference
 from tests import data_trees
 from tests.tiny_networks import TinyReflectance, tiny_networks
@@ -53,6 +55,27 @@ def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, whol
   # run_info.json: the resumed start, the first one kept
   info = json.loads((tmp_path / "split" / "run_info.json").read_text())
   assert info["start_step"] == 3 and [p["start_step"] for p in info["previous"]] == [0]
+
+
+def test_sigterm_stops_at_the_step_boundary_saved_and_the_resumed_run_is_exact(dataset, whole, tmp_path, monkeypatch):
+  first_step_done = loop.Logger.first_step_done
+
+  def terminate(self, step):
+    first_step_done(self, step)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+  monkeypatch.setattr(loop.Logger, "first_step_done", terminate)
+  before = signal.getsignal(signal.SIGTERM)
+  with pytest.raises(interrupt.Interrupted, match="SIGTERM") as stopped:
+    loop.train(_cfg(6), tmp_path / "w", dataset, networks=tiny_networks())
+  assert stopped.value.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is before
+  # step 1 saved although checkpoint_every is 2: the step the signal arrived in, finished
+  assert [p.name for p in (tmp_path / "w" / "checkpoints").iterdir() if p.name.isdigit()] == ["1"]
+  monkeypatch.setattr(loop.Logger, "first_step_done", first_step_done)
+  resumed = loop.train(_cfg(6), tmp_path / "w", dataset, resume=True, networks=tiny_networks())
+  assert resumed.history[0]["step"] == 2
+  for a, b in zip(jax.tree.leaves(_params(whole.state)), jax.tree.leaves(_params(resumed.state)), strict=True):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
 
 def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, whole, tmp_path):

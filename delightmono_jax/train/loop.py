@@ -12,7 +12,7 @@ from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.data import pipeline
 from delightmono_jax.errors import TrainingFailed
-from delightmono_jax.train import data_setup, loss_terms, run_dir, run_info, sharding
+from delightmono_jax.train import data_setup, interrupt, loss_terms, run_dir, run_info, sharding
 from delightmono_jax.train.checkpoint import Checkpoints
 from delightmono_jax.train.logger import Logger, MetricWindow
 from delightmono_jax.train.optimizer import fixed_leaves, learning_rate_schedule, make_optimizer
@@ -205,10 +205,14 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   history, validations = [], []
   window = MetricWindow()
   save_every = cfg.train.checkpoint_every or steps_per_epoch
+  stop = interrupt.StopRequest().install()
+  mid_step = False   # between drawing a batch and having the state it gives: no state to save that resumes exactly
   try:
     for step in range(start, total_steps):
+      mid_step = True
       batch = next(iterator)
       state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in train_keys(cfg)}, mesh))
+      mid_step = False
       done = step + 1
       if step == start:
         logger.first_step_done(done)
@@ -246,13 +250,22 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         best = result.get("val/abs_rel", result["val/loss"])
         checkpoints.save(state, cfg, epoch, iterator.get_state(), best_metric=best, skipped_steps=skipped,
                          metric_name="val/abs_rel" if "val/abs_rel" in result else "val/loss")
-      elif done % save_every == 0 or done == total_steps:
+      elif done % save_every == 0 or done == total_steps or stop.signum is not None:
         checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
-  except KeyboardInterrupt:
-    checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
-    logger.message(f"interrupted: saved step {int(jax.device_get(state.step))}; continue with --resume")
+      if stop.signum is not None:
+        logger.message(f"stopped: saved step {done}; continue with --resume")
+        raise interrupt.Interrupted(stop.signum)
+  except KeyboardInterrupt as stopped:
+    if not isinstance(stopped, interrupt.Interrupted):
+      if mid_step:
+        logger.message(f"interrupted during a step: not saved; --resume continues from {checkpoints.directory}'s "
+                       "newest checkpoint")
+      else:
+        checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
+        logger.message(f"interrupted: saved step {int(jax.device_get(state.step))}; continue with --resume")
     raise
   finally:
+    stop.restore()
     checkpoints.wait()
     checkpoints.close()
     logger.close()
