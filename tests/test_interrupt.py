@@ -9,6 +9,15 @@ from delightmono_jax import cli
 from delightmono_jax.train import interrupt
 
 
+@pytest.fixture(autouse=True)
+def default_handlers():
+  """Python's own handlers, whatever started the tests (a background job ignores SIGINT)."""
+  before = {s: signal.signal(s, h) for s, h in zip(interrupt.SIGNALS, (signal.default_int_handler, signal.SIG_DFL))}
+  yield
+  for s, h in before.items():
+    signal.signal(s, h)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_the_first_signal_is_recorded_and_the_previous_handlers_come_back(signum):
   before = {s: signal.getsignal(s) for s in interrupt.SIGNALS}
@@ -18,6 +27,16 @@ def test_the_first_signal_is_recorded_and_the_previous_handlers_come_back(signum
   assert stop.signum == signum
   assert {s: signal.getsignal(s) for s in interrupt.SIGNALS} == before
   assert "SIGTERM" in str(interrupt.Interrupted(signal.SIGTERM))
+
+
+def test_an_ignored_signal_stays_ignored():
+  signal.signal(signal.SIGINT, signal.SIG_IGN)
+  stop = interrupt.StopRequest().install()
+  try:
+    assert signal.getsignal(signal.SIGINT) == signal.SIG_IGN and signal.getsignal(signal.SIGTERM) != signal.SIG_DFL
+  finally:
+    stop.restore()
+  assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
 
 
 def test_a_second_ctrl_c_interrupts_at_once():

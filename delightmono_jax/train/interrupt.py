@@ -25,7 +25,8 @@ class StopRequest:
 
   def install(self) -> "StopRequest":
     if threading.current_thread() is threading.main_thread():   # handlers can only be set from the main thread
-      self._previous = {s: signal.signal(s, self._handler) for s in SIGNALS}
+      # a signal the process ignores (SIGINT in a background job, nohup) stays ignored
+      self._previous = {s: signal.signal(s, self._handler) for s in SIGNALS if signal.getsignal(s) != signal.SIG_IGN}
     return self
 
   def restore(self) -> None:
