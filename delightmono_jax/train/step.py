@@ -75,10 +75,10 @@ def routed_gradients(params, batch_stats, batch, rng, networks, cfg):
 
   One backward of the routed sum, or with ``defers_reflectance_backward`` two passes, the second ordered after the
   first by an optimisation barrier: the other groups' forward and backward (the reflectance net's forward in it
-  without a gradient); the target's reflectance recomputed, and its net's backward. The full-resolution reflectance net's activations are
-  then never live beside the other networks' (docs/networks.md, "Memory"); the gradients are the same
-  (``tests/test_train_routing.py``). On XLA:CPU the barrier survives only with ``xla_cpu.compiler_options``, which
-  the step compiles with under ``train.remat``.
+  without a gradient); the target's reflectance recomputed, and its net's backward. The full-resolution reflectance
+  net's activations are then never live beside the other networks' (docs/networks.md, "Memory"); the gradients are
+  the same (``tests/test_train_routing.py``). On XLA:CPU the barrier survives only with ``xla_cpu.compiler_options``,
+  which the step compiles with under ``train.remat``.
   """
   if not defers_reflectance_backward(cfg):
     (total, (terms, new_stats)), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(
@@ -88,8 +88,8 @@ def routed_gradients(params, batch_stats, batch, rng, networks, cfg):
   (total, (terms, new_stats, outputs)), grads = jax.value_and_grad(
       lambda o: _loss_terms_outputs({**o, "reflectance": params["reflectance"]}, batch_stats, batch, rng, networks,
                                     cfg, True), has_aux=True)(others)
-  # all of the second pass's results through the barrier: XLA would otherwise compute some of the loss values
-  # late, keeping the warps and activations they read live through the third pass
+  # all of the first pass's results through the barrier: XLA would otherwise compute some of the loss values
+  # late, keeping the warps and activations they read live through the reflectance net's pass
   total, terms, new_stats, outputs, grads, batch = jax.lax.optimization_barrier(
       (total, terms, new_stats, outputs, grads, batch))
   grads["reflectance"] = _reflectance_gradient(params["reflectance"], outputs, batch, networks, cfg)
