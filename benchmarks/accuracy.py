@@ -86,6 +86,9 @@ ENHANCEMENTS = ("enhance_clahe", "enhance_lime", "enhance_sci")
 # SCI's illumination network, trained once per study on the study's training frames at the budget's resolution
 # (`delightmono train-enhancer` with these settings), then frozen for every seed of the row
 SCI_TRAINING = {"steps": 500, "batch_size": 4, "seed": 0}
+# L_dg off for the first 500 steps (the baseline's validation abs_rel is then 0.098-0.111), rising to its full
+# weight over the next 250, at full weight for the last 750
+DG_WARMUP = ("loss.degradation_start_step=500", "loss.degradation_ramp_steps=250")
 ABLATIONS = ("ablation_no_pe_reflectance", "ablation_no_degradation", "ablation_no_reconstruction",
              "ablation_no_ratio")
 
@@ -99,9 +102,10 @@ STUDIES = {
     "diagnosis": Study(NOISELESS, (Row("delightmono_wdg0.1", "delightmono_r18.py", ("loss.w_degradation=0.1",)),
                                    Row("delightmono_wdg0.01", "delightmono_r18.py", ("loss.w_degradation=0.01",)),
                                    Row("delightmono_dg_finest", "delightmono_r18.py",
-                                       ("loss.degradation_scales=finest",))), (0,), COMPARISON,
-                       "why DeLightMono collapses here (RESULTS.md): the full model with L_dg weighted down, or on the "
-                       "finest scale only"),
+                                       ("loss.degradation_scales=finest",)),
+                                   Row("delightmono_dg_warmup", "delightmono_r18.py", DG_WARMUP)), (0,), COMPARISON,
+                       "why DeLightMono collapses here (RESULTS.md): the full model with L_dg weighted down, on the "
+                       "finest scale only, or switched on after the depth net has learnt"),
     "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
                          "the baseline on the preset's noisy frames: does it learn at all?"),
     "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),

@@ -62,6 +62,19 @@ def test_degradation_scales_and_form():
   assert all(float(jnp.abs(g).max()) > 0.0 for g in two.values())
 
 
+def test_the_degradation_warm_up_is_zero_then_a_linear_ramp_to_the_weight():
+  cfg = config_lib.LossConfig(w_degradation=2.0, degradation_start_step=10, degradation_ramp_steps=4)
+  weights = [float(loss_terms.weight(cfg, "degradation", jnp.asarray(s))) for s in (0, 9, 10, 11, 13, 500)]
+  np.testing.assert_allclose(weights, [0.0, 0.0, 0.5, 1.0, 2.0, 2.0])
+  at_once = dataclasses.replace(cfg, degradation_ramp_steps=0)
+  np.testing.assert_allclose([float(loss_terms.weight(at_once, "degradation", jnp.asarray(s))) for s in (9, 10)],
+                             [0.0, 2.0])
+  # without a step (evaluation, the per-term diagnostics) the full weight; other terms never warm up
+  assert loss_terms.weight(cfg, "degradation") == 2.0 and loss_terms.weight(cfg, "ratio", jnp.asarray(0)) == 1.0
+  terms = {"degradation": jnp.asarray(3.0), "ratio": jnp.asarray(5.0)}
+  np.testing.assert_allclose(float(loss_terms.weighted_sum(terms, cfg, terms, jnp.asarray(10))), 0.5 * 3 + 5)
+
+
 def test_raw_attenuation_and_the_ratio_s_grey_image_reach_their_terms():
   batch, outputs, degraded = _content()
   target = jnp.asarray(batch["images"][:, 0])
@@ -108,7 +121,8 @@ def test_the_defaults_keep_earlier_checkpoints_fingerprints_and_configs():
 
 @pytest.mark.parametrize("key, value", [("loss.degradation_form", "both"), ("loss.ratio_image", "hsv"),
                                         ("model.light_units", "mm"), ("loss.attenuation_depth", "log"),
-                                        ("loss.reconstruction_scales", "coarsest"), ("loss.degradation_scales", "2")])
+                                        ("loss.reconstruction_scales", "coarsest"), ("loss.degradation_scales", "2"),
+                                        ("loss.degradation_start_step", -1)])
 def test_an_unknown_choice_is_refused_naming_the_field(key, value):
   with pytest.raises(ValueError, match=key.replace(".", r"\.")):
     config_lib.load_config("tiny", [f"{key}={value}"])

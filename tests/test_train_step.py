@@ -117,3 +117,23 @@ def test_grad_norm_metrics_are_the_norms_of_each_groups_gradient():
     assert expected > 0, group
     np.testing.assert_allclose(float(metrics[f"grad_norm/{group}"]), expected, rtol=1e-4)
     assert bool(metrics[f"finite/grad_{group}"])
+
+
+def test_the_step_weighs_l_dg_by_its_warm_up_at_the_state_s_step():
+  """``loss.degradation_start_step`` 1: step 0 gives the depth group the gradient without ``L_dg``, step 1 with it."""
+  cfg, networks, variables = tiny_setup(degradation_start_step=1)
+  tx, state = _state(cfg, variables)
+  batch = random_batch()
+  without = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, w_degradation=0.0))
+
+  def depth_norm(c, step):
+    rng = jax.random.fold_in(state.rng, step)
+    grads = jax.grad(lambda p: loss_and_aux(p, state.batch_stats, batch, rng, networks, c)[0])(state.params)
+    return np.sqrt(sum(np.sum(np.asarray(g, np.float64) ** 2) for g in jax.tree.leaves(grads["depth"])))
+
+  expected = [depth_norm(without, 0), depth_norm(cfg, 1)]
+  assert abs(expected[1] - expected[0]) > 1e-2 * expected[1]    # L_dg's share of the gradient is visible
+  step = make_train_step(networks, cfg, tx)
+  at_one = jax.tree.map(jnp.array, state).replace(step=state.step + 1)   # copies: the step donates its state
+  norms = [float(step(s, batch)[1]["grad_norm/depth"]) for s in (state, at_one)]
+  np.testing.assert_allclose(norms, expected, rtol=1e-4)

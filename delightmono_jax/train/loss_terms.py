@@ -41,8 +41,19 @@ def idle_groups(loss_cfg) -> tuple[str, ...]:
   return tuple(g for g, names in GROUP_TERMS.items() if not enabled & set(names))
 
 
-def weighted_sum(terms: dict, loss_cfg, names) -> jax.Array:
-  return sum((getattr(loss_cfg, f"w_{n}") * terms[n] for n in names if n in terms), jnp.zeros(()))
+def weight(loss_cfg, name: str, step=None):
+  """``loss.w_<name>``; ``L_dg``'s times its warm-up factor at ``step`` (None: after the warm-up), 0 before
+  ``loss.degradation_start_step``, then rising linearly to 1 over ``loss.degradation_ramp_steps``."""
+  w = getattr(loss_cfg, f"w_{name}")
+  warms_up = loss_cfg.degradation_start_step > 0 or loss_cfg.degradation_ramp_steps > 0
+  if name != "degradation" or step is None or not warms_up:
+    return w
+  ramp = max(loss_cfg.degradation_ramp_steps, 1)
+  return w * jnp.clip((step - loss_cfg.degradation_start_step + 1) / ramp, 0.0, 1.0)
+
+
+def weighted_sum(terms: dict, loss_cfg, names, step=None) -> jax.Array:
+  return sum((weight(loss_cfg, n, step) * terms[n] for n in names if n in terms), jnp.zeros(()))
 
 
 def _downsample(image, factor):

@@ -36,16 +36,17 @@ def model_outputs(networks, cfg, variables, batch: dict, train: bool) -> tuple[d
                              fov=field_of_view(batch))
 
 
-def _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed):
+def _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed, step):
   outputs, new_stats = model_outputs(networks, cfg, merge_variables(params, batch_stats), batch, True)
   terms = loss_terms.compute_terms(outputs, batch, cfg, rng, routed)
-  total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS)
+  total = loss_terms.weighted_sum(terms, cfg.loss, loss_terms.TERMS, step)
   return total, (terms, {**batch_stats, **new_stats}, outputs)
 
 
-def loss_and_aux(params, batch_stats, batch, rng, networks, cfg, routed: bool = True):
-  """-> (total routed loss, (terms, new batch_stats)). ``routed=False`` drops the crossing stop-gradients (tests)."""
-  total, (terms, new_stats, _) = _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed)
+def loss_and_aux(params, batch_stats, batch, rng, networks, cfg, routed: bool = True, step=None):
+  """-> (total routed loss, (terms, new batch_stats)). ``routed=False`` drops the crossing stop-gradients (tests);
+  ``step`` weighs ``L_dg`` by its warm-up (``loss_terms.weight``; None: the full weight)."""
+  total, (terms, new_stats, _) = _loss_terms_outputs(params, batch_stats, batch, rng, networks, cfg, routed, step)
   return total, (terms, new_stats)
 
 
@@ -70,7 +71,7 @@ def _reflectance_gradient(reflectance_params, outputs, batch, networks, cfg):
   return jax.grad(loss)(reflectance_params)
 
 
-def routed_gradients(params, batch_stats, batch, rng, networks, cfg):
+def routed_gradients(params, batch_stats, batch, rng, networks, cfg, step=None):
   """-> (total, terms, new batch_stats, grads): each group's gradient of its own terms (``loss_terms``).
 
   One backward of the routed sum, or with ``defers_reflectance_backward`` two passes, the second ordered after the
@@ -82,12 +83,12 @@ def routed_gradients(params, batch_stats, batch, rng, networks, cfg):
   """
   if not defers_reflectance_backward(cfg):
     (total, (terms, new_stats)), grads = jax.value_and_grad(loss_and_aux, has_aux=True)(
-        params, batch_stats, batch, rng, networks, cfg)
+        params, batch_stats, batch, rng, networks, cfg, True, step)
     return total, terms, new_stats, grads
   others = {g: p for g, p in params.items() if g != "reflectance"}
   (total, (terms, new_stats, outputs)), grads = jax.value_and_grad(
       lambda o: _loss_terms_outputs({**o, "reflectance": params["reflectance"]}, batch_stats, batch, rng, networks,
-                                    cfg, True), has_aux=True)(others)
+                                    cfg, True, step), has_aux=True)(others)
   # all of the first pass's results through the barrier: XLA would otherwise compute some of the loss values
   # late, keeping the warps and activations they read live through the reflectance net's pass
   total, terms, new_stats, outputs, grads, batch = jax.lax.optimization_barrier(
@@ -103,7 +104,8 @@ def _squared_norm(tree) -> jax.Array:
 
 def train_step(state: TrainState, batch: dict, *, networks, cfg, tx) -> tuple[TrainState, dict]:
   rng = jax.random.fold_in(state.rng, state.step)
-  total, terms, new_stats, grads = routed_gradients(state.params, state.batch_stats, batch, rng, networks, cfg)
+  total, terms, new_stats, grads = routed_gradients(state.params, state.batch_stats, batch, rng, networks, cfg,
+                                                    state.step)
   squared_norms = {g: _squared_norm(grads[g]) for g in grads}
   grads_finite = {g: jnp.isfinite(v) for g, v in squared_norms.items()}
   terms_finite = {name: jnp.isfinite(value) for name, value in terms.items()}
