@@ -9,13 +9,7 @@ from delightmono_jax import cli
 from delightmono_jax.train import interrupt
 
 
-@pytest.fixture(autouse=True)
-def default_handlers():
-  """Python's own handlers, whatever started the tests (a background job ignores SIGINT)."""
-  before = {s: signal.signal(s, h) for s, h in zip(interrupt.SIGNALS, (signal.default_int_handler, signal.SIG_DFL))}
-  yield
-  for s, h in before.items():
-    signal.signal(s, h)
+pytestmark = pytest.mark.usefixtures("python_signal_handlers")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])

@@ -1,8 +1,11 @@
 """The training loop on a tiny dataset: exact resume, refusal of another model config, the non-finite guard."""
 import dataclasses
 import json
+import multiprocessing
 import os
+import pathlib
 import signal
+import time
 
 import jax
 import numpy as np
@@ -10,6 +13,7 @@ import pytest
 
 from delightmono_jax import config as config_lib
 from delightmono_jax.models import init_variables
+from delightmono_jax.data import pipeline
 from delightmono_jax.train import interrupt, loop
 from delightmono_jax.train.checkpoint import CheckpointMismatchError, restore_for_inference
 from tests import data_trees
@@ -76,6 +80,83 @@ def test_sigterm_stops_at_the_step_boundary_saved_and_the_resumed_run_is_exact(d
   assert resumed.history[0]["step"] == 2
   for a, b in zip(jax.tree.leaves(_params(whole.state)), jax.tree.leaves(_params(resumed.state)), strict=True):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+
+def _checkpoint_steps(workdir) -> list[str]:
+  return sorted(p.name for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
+
+
+def _assert_same_params(a, b):
+  for x, y in zip(jax.tree.leaves(_params(a.state)), jax.tree.leaves(_params(b.state)), strict=True):
+    np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+
+
+def _ignores_sigint(pid: int) -> bool:
+  """The kernel's record of the process (Linux): bit SIGINT - 1 of its mask of ignored signals."""
+  line = next(l for l in pathlib.Path(f"/proc/{pid}/status").read_text().splitlines() if l.startswith("SigIgn:"))
+  return bool(int(line.split()[1], 16) >> (signal.SIGINT - 1) & 1)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads signal masks from /proc (Linux)")
+def test_ctrl_c_to_the_whole_process_group_with_data_workers_stops_saved_and_resumes_exactly(
+    dataset, whole, tmp_path, monkeypatch, python_signal_handlers):
+  """A terminal's Ctrl-C reaches grain's worker processes too (``data.num_workers``): they ignore it, the loop
+  stops at the step boundary, saved, and the resumed run (its batches from new workers) is the uninterrupted one."""
+  first_step_done = loop.Logger.first_step_done
+
+  def ctrl_c(self, step):
+    first_step_done(self, step)
+    workers = multiprocessing.active_children()
+    assert len(workers) == 2
+    deadline = time.monotonic() + 60
+    while not all(_ignores_sigint(w.pid) for w in workers):   # each worker's set-up has run
+      assert time.monotonic() < deadline, "a data worker does not ignore SIGINT"
+      time.sleep(0.1)
+    for pid in (os.getpid(), *(w.pid for w in workers)):
+      os.kill(pid, signal.SIGINT)
+
+  monkeypatch.setattr(loop.Logger, "first_step_done", ctrl_c)
+  cfg = _cfg(6)
+  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, num_workers=2))
+  with pytest.raises(interrupt.Interrupted, match="SIGINT"):
+    loop.train(cfg, tmp_path / "w", dataset, networks=tiny_networks())
+  assert _checkpoint_steps(tmp_path / "w") == ["1"] and not multiprocessing.active_children()
+  monkeypatch.setattr(loop.Logger, "first_step_done", first_step_done)
+  _assert_same_params(whole, loop.train(cfg, tmp_path / "w", dataset, resume=True, networks=tiny_networks()))
+
+
+class _WorkersGone:
+  """The data iterator when a process group's SIGTERM, reaching grain's workers too, arrives while the loop waits
+  for batch ``fails_at`` (``signal_first``): the batch fails as grain's does when a worker has died."""
+
+  def __init__(self, inner, fails_at: int, signal_first: bool):
+    self.inner, self.calls, self.fails_at, self.signal_first = inner, 0, fails_at, signal_first
+
+  def __next__(self):
+    self.calls += 1
+    if self.calls == self.fails_at:
+      if self.signal_first:
+        os.kill(os.getpid(), signal.SIGTERM)
+      raise RuntimeError("Worker process was terminated unexpectedly with exit code 1")
+    return next(self.inner)
+
+  def __getattr__(self, name):   # get_state, set_state, close
+    return getattr(self.inner, name)
+
+
+def test_a_batch_failing_after_a_stop_signal_ends_the_run_saved_at_the_step_boundary(
+    dataset, whole, tmp_path, monkeypatch, python_signal_handlers):
+  train_iterator = pipeline.train_iterator
+  monkeypatch.setattr(pipeline, "train_iterator", lambda *a, **k: _WorkersGone(train_iterator(*a, **k), 3, True))
+  with pytest.raises(interrupt.Interrupted, match="SIGTERM"):
+    loop.train(_cfg(6), tmp_path / "w", dataset, networks=tiny_networks())
+  assert _checkpoint_steps(tmp_path / "w") == ["2"]   # saved at step 2 (checkpoint_every), not saved twice
+  monkeypatch.setattr(pipeline, "train_iterator", train_iterator)
+  _assert_same_params(whole, loop.train(_cfg(6), tmp_path / "w", dataset, resume=True, networks=tiny_networks()))
+  # without a stop request the failure is the data's, and it is raised
+  monkeypatch.setattr(pipeline, "train_iterator", lambda *a, **k: _WorkersGone(train_iterator(*a, **k), 2, False))
+  with pytest.raises(RuntimeError, match="Worker process"):
+    loop.train(_cfg(6), tmp_path / "other", dataset, networks=tiny_networks())
 
 
 def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, whole, tmp_path):

@@ -8,6 +8,7 @@ Batches hold uint8 ``images``/``images_aug`` [B, F, H, W, 3] (converted to float
 ``K`` [B, 3, 3], uint8 ``fov_mask`` [B, H, W, 1] and int64 ``index`` [B].
 """
 import logging
+import signal
 
 import grain
 import numpy as np
@@ -83,6 +84,12 @@ def train_dataset(dataset, batch_size: int, seed: int, shard_by_process: bool = 
   return ds.repeat(num_epochs)
 
 
+def _leave_ctrl_c_to_the_main_process(worker_index: int, worker_count: int) -> None:
+  """A terminal's Ctrl-C reaches the whole process group: a worker that died of it would fail the next batch, so the
+  workers ignore it and the training loop, stopping at a step boundary, shuts them down (``train/interrupt.py``)."""
+  signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def train_iterator(dataset, batch_size: int, seed: int, num_workers: int = 0, shard_by_process: bool = True,
                    num_threads: int = 4, prefetch: int = 2, num_epochs=None, process_index=None,
                    process_count=None):
@@ -94,7 +101,8 @@ def train_iterator(dataset, batch_size: int, seed: int, num_workers: int = 0, sh
                                               prefetch_buffer_size=max(prefetch, num_threads, 1)))
   if num_workers > 0:
     ids = ids.mp_prefetch(grain.MultiprocessingOptions(num_workers=num_workers,
-                                                       per_worker_buffer_size=max(1, prefetch)))
+                                                       per_worker_buffer_size=max(1, prefetch)),
+                          worker_init_fn=_leave_ctrl_c_to_the_main_process)
   return iter(ids)
 
 

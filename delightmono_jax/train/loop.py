@@ -207,10 +207,25 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   save_every = cfg.train.checkpoint_every or steps_per_epoch
   stop = interrupt.StopRequest().install()
   mid_step = False   # between drawing a batch and having the state it gives: no state to save that resumes exactly
+
+  def stopped(at: int) -> interrupt.Interrupted:
+    logger.message(f"stopped: saved step {at}; continue with --resume")
+    return interrupt.Interrupted(stop.signum)
+
   try:
     for step in range(start, total_steps):
       mid_step = True
-      batch = next(iterator)
+      try:
+        batch = next(iterator)
+      except Exception:
+        if stop.signum is None:
+          raise
+        # the signal reached the data's worker processes too (a process group's SIGTERM) and the batch failed: none
+        # was drawn, so the state and the iterator's position still agree
+        mid_step = False
+        if checkpoints.latest_step != step:
+          checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
+        raise stopped(step) from None
       state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in train_keys(cfg)}, mesh))
       mid_step = False
       done = step + 1
@@ -253,8 +268,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
       elif done % save_every == 0 or done == total_steps or stop.signum is not None:
         checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
       if stop.signum is not None:
-        logger.message(f"stopped: saved step {done}; continue with --resume")
-        raise interrupt.Interrupted(stop.signum)
+        raise stopped(done)
   except KeyboardInterrupt as stopped:
     if not isinstance(stopped, interrupt.Interrupted):
       if mid_step:
@@ -266,6 +280,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
     raise
   finally:
     stop.restore()
+    iterator.close()   # its worker processes (data.num_workers) stop now, not whenever it is collected
     checkpoints.wait()
     checkpoints.close()
     logger.close()
