@@ -38,6 +38,15 @@ def _params(state):
   return jax.tree.map(np.asarray, jax.device_get(state.params))
 
 
+def _assert_same_params(a, b):
+  for x, y in zip(jax.tree.leaves(_params(a.state)), jax.tree.leaves(_params(b.state)), strict=True):
+    np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+
+
+def _checkpoint_steps(workdir) -> list[str]:
+  return sorted(p.name for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
+
+
 @pytest.fixture(scope="module")
 def whole(dataset, tmp_path_factory):
   """An uninterrupted 6-step run, logging every step."""
@@ -49,8 +58,7 @@ def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, whol
   loop.train(_cfg(3), tmp_path / "split", dataset, networks=networks)
   resumed = loop.train(_cfg(6), tmp_path / "split", dataset, resume=True, networks=networks)
   assert int(resumed.state.step) == 6 and resumed.history[0]["step"] == 4
-  for a, b in zip(jax.tree.leaves(_params(whole.state)), jax.tree.leaves(_params(resumed.state)), strict=True):
-    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+  _assert_same_params(whole, resumed)
   # the logged losses of steps 4..6 are the same too: the resumed run saw the same batches
   np.testing.assert_allclose([h["loss"] for h in whole.history[3:]], [h["loss"] for h in resumed.history], rtol=1e-5)
   # validation ran at the end of the epoch (4 steps) and of the run, with the loss terms by name
@@ -74,21 +82,11 @@ def test_sigterm_stops_at_the_step_boundary_saved_and_the_resumed_run_is_exact(d
     loop.train(_cfg(6), tmp_path / "w", dataset, networks=tiny_networks())
   assert stopped.value.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is before
   # step 1 saved although checkpoint_every is 2: the step the signal arrived in, finished
-  assert [p.name for p in (tmp_path / "w" / "checkpoints").iterdir() if p.name.isdigit()] == ["1"]
+  assert _checkpoint_steps(tmp_path / "w") == ["1"]
   monkeypatch.setattr(loop.Logger, "first_step_done", first_step_done)
   resumed = loop.train(_cfg(6), tmp_path / "w", dataset, resume=True, networks=tiny_networks())
   assert resumed.history[0]["step"] == 2
-  for a, b in zip(jax.tree.leaves(_params(whole.state)), jax.tree.leaves(_params(resumed.state)), strict=True):
-    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
-
-
-def _checkpoint_steps(workdir) -> list[str]:
-  return sorted(p.name for p in (workdir / "checkpoints").iterdir() if p.name.isdigit())
-
-
-def _assert_same_params(a, b):
-  for x, y in zip(jax.tree.leaves(_params(a.state)), jax.tree.leaves(_params(b.state)), strict=True):
-    np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+  _assert_same_params(whole, resumed)
 
 
 def _ignores_sigint(pid: int) -> bool:

@@ -222,7 +222,6 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
           raise
         # the signal reached the data's worker processes too (a process group's SIGTERM) and the batch failed: none
         # was drawn, so the state and the iterator's position still agree
-        mid_step = False
         if checkpoints.latest_step != step:
           checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
         raise stopped(step) from None

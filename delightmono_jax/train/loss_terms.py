@@ -45,8 +45,7 @@ def weight(loss_cfg, name: str, step=None):
   """``loss.w_<name>``; ``L_dg``'s times its warm-up factor at ``step`` (None: after the warm-up), 0 before
   ``loss.degradation_start_step``, then rising linearly to 1 over ``loss.degradation_ramp_steps``."""
   w = getattr(loss_cfg, f"w_{name}")
-  warms_up = loss_cfg.degradation_start_step > 0 or loss_cfg.degradation_ramp_steps > 0
-  if name != "degradation" or step is None or not warms_up:
+  if name != "degradation" or step is None:
     return w
   ramp = max(loss_cfg.degradation_ramp_steps, 1)
   return w * jnp.clip((step - loss_cfg.degradation_start_step + 1) / ramp, 0.0, 1.0)
