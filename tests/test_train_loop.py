@@ -4,6 +4,7 @@ import json
 import multiprocessing
 import os
 import pathlib
+import shutil
 import signal
 import time
 
@@ -171,7 +172,6 @@ def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, w
   assert b"_hparams_/experiment" in events and b"optim.learning_rate" in events   # the config as hyperparameters
 
 
-
 def test_training_commits_lists_each_start_s_commit_once(tmp_path):
   from delightmono_jax.train import run_info
   assert run_info.training_commits(tmp_path) == []
@@ -182,17 +182,18 @@ def test_training_commits_lists_each_start_s_commit_once(tmp_path):
   (tmp_path / "run_info.json").write_text("{cut")
   assert run_info.training_commits(tmp_path) == []
 
-def test_a_fresh_run_refuses_a_workdir_with_checkpoints(dataset, tmp_path):
-  loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks())
+
+def test_a_fresh_run_refuses_a_workdir_with_checkpoints(dataset, whole, tmp_path):
+  workdir = shutil.copytree(whole.workdir, tmp_path / "w")
   with pytest.raises(FileExistsError, match="--resume"):
-    loop.train(_cfg(4), tmp_path / "w", dataset, networks=tiny_networks())
+    loop.train(_cfg(8), workdir, dataset, networks=tiny_networks())
 
 
-def test_resume_refuses_a_checkpoint_of_another_model_config(dataset, tmp_path):
-  loop.train(_cfg(2), tmp_path / "w", dataset, networks=tiny_networks())
-  other = dataclasses.replace(_cfg(4), model=dataclasses.replace(config_lib.ModelConfig(), pose_scale=0.001))
+def test_resume_refuses_a_checkpoint_of_another_model_config(dataset, whole, tmp_path):
+  workdir = shutil.copytree(whole.workdir, tmp_path / "w")
+  other = dataclasses.replace(_cfg(8), model=dataclasses.replace(config_lib.ModelConfig(), pose_scale=0.001))
   with pytest.raises(CheckpointMismatchError, match="different model config"):
-    loop.train(other, tmp_path / "w", dataset, resume=True, networks=tiny_networks())
+    loop.train(other, workdir, dataset, resume=True, networks=tiny_networks())
 
 
 class _NaNReflectance(TinyReflectance):

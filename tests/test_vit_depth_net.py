@@ -195,18 +195,13 @@ def test_tiny_vit_config_trains_from_imported_weights_and_resumes_exactly(datase
 
 
 @pytest.mark.slow
-def test_the_tiny_variant_of_monodepth2_vitb_trains_from_imported_weights_and_resumes_exactly(dataset, imported,
-                                                                                             tmp_path):
+def test_the_tiny_variant_of_monodepth2_vitb_trains_from_imported_weights(dataset, imported, tmp_path):
+  """The Monodepth2 ViT config trains the imported net (its resume is the loop's, tested with the ViT above)."""
   _, checkpoint = imported
-  cfg = _tiny_vit_cfg("md2_vit", 3, checkpoint, base="monodepth2_vitb")
+  cfg = _tiny_vit_cfg("md2_vit", 2, checkpoint, base="monodepth2_vitb")
   assert not cfg.loss.use_degradation and cfg.model.vit.finetune == "lora"
   whole = loop.train(cfg, tmp_path / "whole", dataset, networks=_networks(cfg))
-  loop.train(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, max_steps=2)), tmp_path / "split", dataset,
-             networks=_networks(cfg))
-  resumed = loop.train(cfg, tmp_path / "split", dataset, resume=True, networks=_networks(cfg))
-  assert int(resumed.state.step) == 3 and all(np.isfinite(h["loss"]) for h in whole.history)
-  for a, b in zip(jax.tree.leaves(whole.state.params), jax.tree.leaves(resumed.state.params), strict=True):
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  assert int(whole.state.step) == 2 and all(np.isfinite(h["loss"]) for h in whole.history)
   start = load_variables(checkpoint)["depth"]["params"]
   trained = jax.tree.map(np.asarray, jax.device_get(whole.state.params["depth"]))
   np.testing.assert_array_equal(trained["encoder"]["blocks_0"]["fc1"]["dense"]["kernel"],
