@@ -2,17 +2,9 @@ import os
 import pathlib
 import signal
 
+import delightmono_jax  # noqa: F401  (sets the XLA flags before JAX initialises)
+import jax
 import pytest
-
-# The tests' programs compile with LLVM's optimisation off: XLA:CPU then compiles a tiny train step in 60 % of the
-# time (14.5 s against 23.3 s here), which is most of what the suite does. The programs are the same; their results
-# differ by float32 rounding (that step's first loss: 2.2523861 at XLA's default, 2.2523854 here). Outside the tests
-# the package keeps XLA's default. Subprocesses inherit the flag through XLA_FLAGS.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
-
-import delightmono_jax  # noqa: E402,F401  (adds the package's XLA flags before JAX initialises)
-import jax  # noqa: E402
 
 _CACHE = pathlib.Path(__file__).resolve().parent.parent / ".cache" / "jax_compilation"
 jax.config.update("jax_compilation_cache_dir", os.environ.get("JAX_COMPILATION_CACHE_DIR", str(_CACHE)))

@@ -68,7 +68,7 @@ def _free_port() -> int:
 
 def _env(devices: int, **extra) -> dict:
   env = {k: v for k, v in os.environ.items() if not k.startswith(("DELIGHTMONO_", "JAX_COORDINATOR"))}
-  return dict(env, XLA_FLAGS=f"{os.environ['XLA_FLAGS']} --xla_force_host_platform_device_count={devices}", PYTHONPATH=str(ROOT),
+  return dict(env, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", PYTHONPATH=str(ROOT),
               JAX_PLATFORMS="cpu", **extra)
 
 

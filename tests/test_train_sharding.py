@@ -44,11 +44,9 @@ for group in initial:
   scale = max(float(np.abs(x).max()) for x in d1)
   error = max(float(np.abs(x - y).max()) for x, y in zip(d1, d4))
   assert scale > 0 and error <= 1e-3 * scale, (group, error, scale)
-# BatchNorm statistics: means over 4096 activations of order 1, summed in another order on 4 devices (float32
-# rounding of such a sum: ~1e-5).
 for group in s1:
   for a, b in zip(jax.tree.leaves(s1[group]), jax.tree.leaves(s4[group])):
-    np.testing.assert_allclose(a, b, rtol=1e-4, atol=2e-5)
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 np.testing.assert_allclose(l1, l4, rtol=1e-5)
 print("OK", l1, l4)
 """
@@ -57,8 +55,8 @@ print("OK", l1, l4)
 @pytest.mark.slow
 def test_four_devices_match_one_device():
   root = pathlib.Path(__file__).resolve().parent.parent
-  env = dict(os.environ, XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=4",
-             PYTHONPATH=str(root), JAX_COMPILATION_CACHE_DIR=str(root / ".cache" / "jax_compilation"))
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(root),
+             JAX_COMPILATION_CACHE_DIR=str(root / ".cache" / "jax_compilation"))
   proc = subprocess.run([sys.executable, "-c", SCRIPT], cwd=root, env=env, capture_output=True, text=True,
                         timeout=900)
   assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
