@@ -15,7 +15,7 @@ import pytest
 from delightmono_jax import config as config_lib
 from delightmono_jax.models import init_variables
 from delightmono_jax.data import pipeline
-from delightmono_jax.train import interrupt, loop
+from delightmono_jax.train import interrupt, loop, loss_terms
 from delightmono_jax.train.checkpoint import CheckpointMismatchError, restore_for_inference
 from tests import data_trees
 from tests.tiny_networks import TinyReflectance, tiny_networks
@@ -170,6 +170,22 @@ def test_logged_scalars_are_window_means_and_the_run_records_what_ran(dataset, w
   assert info["devices"][0]["platform"] == "cpu" and len(info["package"]["commit"]) >= 7
   events = b"".join(p.read_bytes() for p in (tmp_path / "windowed" / "tensorboard").iterdir())
   assert b"_hparams_/experiment" in events and b"optim.learning_rate" in events   # the config as hyperparameters
+
+
+def test_a_second_run_differing_only_in_run_settings_runs_the_compiled_step_without_tracing(dataset, tmp_path,
+                                                                                             monkeypatch):
+  traced = []
+  compute_terms = loss_terms.compute_terms
+  monkeypatch.setattr(loss_terms, "compute_terms", lambda *a, **k: traced.append(1) or compute_terms(*a, **k))
+  loop.compiled_functions.cache_clear()   # what the module's other runs built
+  cfg = _cfg(2)
+  first = loop.train(cfg, tmp_path / "a", dataset, networks=tiny_networks())
+  assert len(traced) == 2   # the train step and the validation terms
+  cfg = dataclasses.replace(cfg, name="another", train=dataclasses.replace(cfg.train, max_steps=3, seed=1,
+                                                                           log_every=3, checkpoint_every=3))
+  second = loop.train(cfg, tmp_path / "b", dataset, networks=tiny_networks())
+  assert len(traced) == 2 and int(second.state.step) == 3
+  assert not np.array_equal(*(jax.tree.leaves(_params(r.state))[0] for r in (first, second)))   # its own seed
 
 
 def test_training_commits_lists_each_start_s_commit_once(tmp_path):

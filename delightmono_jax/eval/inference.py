@@ -18,6 +18,7 @@ from delightmono_jax.models import delightmono
 from delightmono_jax.ops.flip_tta import post_process_disparity
 from delightmono_jax.ops.images import to_float
 from delightmono_jax.ops.metrics import disp_to_depth
+from delightmono_jax.reuse import reused
 
 InferenceFn = Callable[[np.ndarray], dict]
 PoseFn = Callable[[np.ndarray], np.ndarray]
@@ -36,11 +37,18 @@ def inference_fn(networks, model_cfg, outputs=OUTPUTS, flip_tta: bool = False):
   Returns (of ``f``): with "depth", "disp": scaled disparity [B, H, W, 1] (``disp_to_depth`` with the model's depth
   range) and "depth": 1 / disp [B, H, W, 1]; with "reflectance", R [B, H, W, 3]; with "illumination", "light": L
   [B, H, W, 1]; all float32.
+
+  The same arguments give the same function, so a second call in one process (another predictor, evaluation after
+  training) runs what the first compiled instead of tracing it again.
   """
   unknown = set(outputs) - set(OUTPUTS)
   if unknown or not outputs:
     raise ValueError(f"outputs {tuple(outputs)}: expected some of {OUTPUTS}")
+  return _inference_fn(networks, model_cfg, tuple(outputs), bool(flip_tta))
 
+
+@reused(maxsize=16)
+def _inference_fn(networks, model_cfg, outputs: tuple, flip_tta: bool):
   def run(variables, images, needs):
     return delightmono.forward(networks, model_cfg, variables, images[:, None], False, needs)[0]
 

@@ -12,6 +12,7 @@ from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.data import pipeline
 from delightmono_jax.errors import TrainingFailed
+from delightmono_jax.reuse import reused
 from delightmono_jax.train import data_setup, interrupt, loss_terms, run_dir, run_info, sharding
 from delightmono_jax.train.checkpoint import Checkpoints
 from delightmono_jax.train.logger import Logger, MetricWindow
@@ -65,6 +66,34 @@ def initial_variables(networks, cfg, rng) -> dict:
                        "architecture?)")
     variables[group] = jax.tree.map(jnp.asarray, tree)
   return variables
+
+
+# settings that steer the run (how long, how often, from what, where to) and that no compiled function reads
+_RUN_SETTINGS = {"train": ("epochs", "max_steps", "seed", "log_every", "image_every", "checkpoint_every",
+                           "keep_checkpoints", "validate", "validate_every", "val_max_batches", "init_weights",
+                           "evaluate_test"),
+                 "data": ("path", "num_workers", "prefetch")}
+
+
+def step_config(cfg: config_lib.Config) -> config_lib.Config:
+  """``cfg`` with its run settings (``_RUN_SETTINGS``, and the name) at their defaults: what the compiled functions
+  are built from, so runs that differ only in those share them, and none can read them."""
+  defaults = config_lib.Config()
+  replaced = {section: dataclasses.replace(getattr(cfg, section),
+                                           **{field: getattr(getattr(defaults, section), field) for field in fields})
+              for section, fields in _RUN_SETTINGS.items()}
+  return dataclasses.replace(cfg, name=defaults.name, **replaced)
+
+
+@reused(maxsize=4)
+def compiled_functions(networks, cfg, steps_per_epoch: int, mesh):
+  """-> (optimiser, jitted step, jitted validation terms, jitted inference) of ``cfg``, a ``step_config``: the same
+  for a second run in the process that differs only in its run settings (a resume, a test), so it runs compiled."""
+  from delightmono_jax.eval.inference import inference_fn
+  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=idle_groups(cfg),
+                      fixed=fixed_leaves(cfg.model))
+  return tx, make_train_step(networks, cfg, tx, mesh), make_eval_terms(networks, cfg), inference_fn(networks,
+                                                                                                     cfg.model)
 
 
 def _first_nonfinite(metrics: dict) -> list[str]:
@@ -138,7 +167,6 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
 
   ``networks`` replaces ``models.build_networks(cfg.model, cfg.train.remat)`` (research forks, fast tests).
   """
-  from delightmono_jax.eval.inference import inference_fn
   workdir = pathlib.Path(workdir).absolute()
   cfg = config_lib.resolve(cfg)
   cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, path=str(data_setup.data_location(cfg, data_path))))
@@ -163,8 +191,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   total_steps = cfg.train.max_steps or cfg.train.epochs * steps_per_epoch
 
   networks = networks or models.build_networks(cfg.model, cfg.train.remat)
-  tx = make_optimizer(cfg.optim, models.GROUPS, steps_per_epoch, frozen=idle_groups(cfg),
-                      fixed=fixed_leaves(cfg.model))
+  tx, step_fn, eval_terms, apply = compiled_functions(networks, step_config(cfg), steps_per_epoch, mesh)
   init_rng, state_rng = jax.random.split(jax.random.PRNGKey(cfg.train.seed))
   rep = sharding.replicated(mesh)
   state = jax.jit(lambda: create_train_state(initial_variables(networks, cfg, init_rng), tx, state_rng),
@@ -191,9 +218,6 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
     (workdir / "config.json").write_text(json.dumps(config_lib.to_dict(cfg), indent=2))
     run_info.write(workdir, start)
 
-  step_fn = make_train_step(networks, cfg, tx, mesh)
-  eval_terms = make_eval_terms(networks, cfg)
-  apply = inference_fn(networks, cfg.model)
   schedule = learning_rate_schedule(cfg.optim, steps_per_epoch)
   logger = Logger(workdir, total_steps)
   logger.hyperparameters(config_lib.to_dict(cfg))
