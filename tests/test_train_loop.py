@@ -185,7 +185,7 @@ def test_a_second_run_differing_only_in_run_settings_runs_the_compiled_step_with
                                                                            log_every=3, checkpoint_every=3))
   second = loop.train(cfg, tmp_path / "b", dataset, networks=tiny_networks())
   assert len(traced) == 2 and int(second.state.step) == 3
-  assert not np.array_equal(*(jax.tree.leaves(_params(r.state))[0] for r in (first, second)))   # its own seed and steps ran
+  assert not np.array_equal(*(jax.tree.leaves(_params(r.state))[0] for r in (first, second)))   # own seed, steps
 
 
 def test_training_commits_lists_each_start_s_commit_once(tmp_path):
