@@ -86,7 +86,6 @@ def test_resizes_are_differentiable_linear_maps():
 
 # ------------------------------------------------------------------------------------------------- network
 
-@pytest.mark.slow
 @pytest.mark.parametrize("height, width", [(56, 56), (42, 70)])   # the pretraining grid; 3x5, interpolated
 def test_outputs_equal_transformers_depth_anything(hf_model, height, width):
   x = np.random.default_rng(2).normal(size=(2, 3, height, width)).astype(np.float32)
@@ -115,7 +114,6 @@ def test_original_dinov2_interpolation_uses_the_scale_factor_with_its_offset():
 
 # ------------------------------------------------------------------------------------------------- namings
 
-@pytest.mark.slow
 @pytest.mark.parametrize("dialect", da.DIALECTS)
 def test_every_naming_round_trips_through_the_flax_params(hf_model, dialect):
   params = _flax_params(_state_dict(hf_model))

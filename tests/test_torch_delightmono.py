@@ -204,7 +204,6 @@ def runs(reference):
   return {variant: run(reference, variant) for variant in tdm.VARIANTS}
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("variant", tdm.VARIANTS)
 def test_each_group_gets_the_jax_steps_gradient_and_terms(reference, runs, variant):
   model, terms, grads = runs[variant]
@@ -221,14 +220,12 @@ def test_each_group_gets_the_jax_steps_gradient_and_terms(reference, runs, varia
                                    atol=1e-6, err_msg=f"{name}.{key}")
 
 
-@pytest.mark.slow
 def test_both_routings_give_the_same_gradients(runs):
   """Same forward (a detach changes no value), so the same branches everywhere: round-off alone separates them."""
   errors = group_errors(runs["detach"][2], runs["per-group"][2])
   assert max(errors.values()) <= VARIANT_RTOL, errors
 
 
-@pytest.mark.slow
 def test_the_checks_fail_without_the_routing(reference, runs):
   """The unrouted sum gives the reflectance net L_pe^R's gradient and the depth net L_rec's: both checks above
   would fail."""

@@ -7,8 +7,6 @@ import pathlib
 import subprocess
 import sys
 
-import pytest
-
 SCRIPT = r"""
 import delightmono_jax, jax, numpy as np, optax
 assert jax.device_count() == 4, jax.devices()
@@ -52,7 +50,6 @@ print("OK", l1, l4)
 """
 
 
-@pytest.mark.slow
 def test_four_devices_match_one_device():
   root = pathlib.Path(__file__).resolve().parent.parent
   env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", PYTHONPATH=str(root),

@@ -375,13 +375,11 @@ def _compare_depth_net(num_layers, height, width):
 
 
 @needs_torch
-@pytest.mark.slow
 def test_resnet18_and_depth_decoder_match_torch():
   _compare_depth_net(18, 64, 96)
 
 
 @needs_torch
-@pytest.mark.slow
 def test_resnet50_and_depth_decoder_match_torch():
   _compare_depth_net(50, 64, 64)
 
