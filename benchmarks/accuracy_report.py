@@ -227,8 +227,9 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
   if folder.name == "enhancement":
     text += ["Enhancement baselines (the paper's Table 1 layout):", "", enhancement_table(rows), ""]
     finished = {name for name, runs in rows.items() if any(r["seed"] == 0 for r in runs)}
-    if runs_dir is not None and enhancement_figure(runs_dir, reference["data"]["path"], folder / "dark_frame.png",
-                                                   finished):
+    drawn = runs_dir is not None and enhancement_figure(runs_dir, reference["data"]["path"],
+                                                        folder / "dark_frame.png", finished)
+    if drawn or (folder / "dark_frame.png").is_file():   # kept, as the qualitative figure is, without checkpoints
       text += ["The darkest test frame as each row sees it (raw, CLAHE, LIME, SCI) and its abs_rel map "
                "(black 0, white 0.5):", "", "![the darkest test frame under each enhancement](dark_frame.png)", ""]
   quartile_figure(rows, reference, folder / "quartiles.png")

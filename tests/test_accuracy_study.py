@@ -81,7 +81,8 @@ def _record(row, enhance=None, abs_rel=0.1, seed=0):
   metrics = {"abs_rel": abs_rel, "sq_rel": 1.0, "rmse": 10.0, "rmse_log": 0.1, "a1": 0.9, "a2": 0.99, "a3": 1.0}
   return {"row": row, "seed": seed, "config": {"data": {} if enhance is None else {"enhance": enhance}},
           "test": {"depth": {"metrics": metrics},
-                   "illumination_strata": {"bins": [{"metrics": {**metrics, "abs_rel": 2 * abs_rel}}]}}}
+                   "illumination_strata": {"bins": [{"metrics": {**metrics, "abs_rel": 2 * abs_rel}}]}},
+          "learning_curve": [{"step": 2, "val/abs_rel": abs_rel}]}
 
 
 def test_the_enhancement_table_has_the_paper_s_table_1_rows_and_columns():
@@ -93,6 +94,20 @@ def test_the_enhancement_table_has_the_paper_s_table_1_rows_and_columns():
   assert lines[2].startswith("| Monodepth2 | 2 | 0.1000 ± 0.0000 |")
   assert lines[3].startswith("| CLAHE | 1 | 0.0900 | 1.0000 | 0.9000 | 0.9900 | 0.1800 |")
   assert lines[4].startswith("| DeLightMono | 1 | 0.2000 |")
+
+
+def test_tables_regenerated_without_checkpoints_keep_the_committed_figures(tmp_path):
+  folder = tmp_path / "enhancement"
+  folder.mkdir()
+  for record in (_record("monodepth2_r18"), _record("enhance_clahe", "clahe", 0.09)):
+    (folder / f"{record['row']}-seed0.json").write_text(json.dumps(record))
+  reference = _record("flat_wall", abs_rel=0.2)
+  assert "dark_frame.png" not in accuracy_report.write_study(folder, reference)
+  for figure in ("dark_frame.png", "qualitative.png"):   # drawn at an earlier sitting, when the checkpoints were there
+    (folder / figure).write_bytes(b"png")
+  tables = accuracy_report.write_study(folder, reference)
+  assert "](dark_frame.png)" in tables and "](qualitative.png)" in tables
+  assert (folder / "dark_frame.png").read_bytes() == b"png" and (folder / "tables.md").read_text() == tables
 
 
 def test_the_sci_row_trains_its_enhancer_once_per_study(dataset, tmp_path, monkeypatch):
