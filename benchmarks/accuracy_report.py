@@ -1,10 +1,11 @@
 """Tables and figures of the accuracy studies, from the JSONs ``benchmarks/accuracy.py`` wrote.
 
 Per study folder: ``tables.md`` (the paper's 7 columns, mean and sample standard deviation over seeds, overall
-and in the darkest quarter of ground-truth illumination; the ablation table in the layout of the paper's Table 3),
-``quartiles.png`` (abs_rel per illumination quartile for each row, bars at the seeds' mean, whiskers at their min
-and max), ``curves.png`` (validation abs_rel against steps) and, where the runs' checkpoints are still on disk,
-``qualitative.png`` (test frames: input | ground-truth depth | baseline | DeLightMono | R | L).
+and in the darkest quarter of ground-truth illumination; each row paired with the baseline run of the same seed; the
+ablation table in the layout of the paper's Table 3), ``quartiles.png`` (abs_rel per illumination quartile for each
+row, bars at the seeds' mean, whiskers at their min and max), ``curves.png`` (validation abs_rel against steps) and,
+where the runs' checkpoints are still on disk, ``qualitative.png`` (test frames: input | ground-truth depth |
+baseline | DeLightMono | R | L).
 """
 import dataclasses
 import json
@@ -65,6 +66,29 @@ def ablation_table(rows: dict) -> str:
     lines.append(f"| {marks} | {len(runs)} | " + " | ".join(_cell([overall(r)[k] for r in runs])
                                                             for k in ("abs_rel", "sq_rel", "rmse")) + f" | <!-- {name} -->")
   return "\n".join(lines)
+
+
+def paired_table(rows: dict) -> str:
+  """Each row against the baseline run of the same seed (one ``train.seed`` gives every row the same depth-net init
+  and batch order): abs_rel's relative change per seed, overall and in the darkest quarter, and its mean; "" when no
+  row has a seed the baseline also ran."""
+  baseline = {run["seed"]: run for run in rows.get(BASELINE, [])}
+  lines = []
+  for name, runs in rows.items():
+    pairs = [(run, baseline[run["seed"]]) for run in runs if name != BASELINE and run["seed"] in baseline]
+    if not pairs:
+      continue
+    cells = []
+    for pick in (overall, darkest):
+      change = [100 * (pick(run)["abs_rel"] / pick(base)["abs_rel"] - 1) for run, base in pairs]
+      cells += [", ".join(f"seed {run['seed']}: {c:+.1f} %" for (run, _), c in zip(pairs, change)),
+                f"{np.mean(change):+.1f} %", f"{sum(c < 0 for c in change)} of {len(change)}"]
+    lines.append(f"| {name} | " + " | ".join(cells) + " |")
+  if not lines:
+    return ""
+  head = ("| row | abs_rel against the baseline, per seed | mean | lower | darkest quarter, per seed | mean | lower |\n"
+          + "|" + " --- |" * 7)
+  return head + "\n" + "\n".join(lines)
 
 
 def _pyplot():
@@ -222,6 +246,10 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
   text = [f"## {folder.name}", "", "Test split, overall:", "", metrics_table(rows, reference, overall), "",
           "Darkest quarter of ground-truth illumination:", "",
           metrics_table(rows, reference, lambda r: darkest(r)), ""]
+  paired = paired_table(rows)
+  if paired:
+    text += ["Paired with the baseline run of the same seed (abs_rel's relative change; \"lower\": in how many pairs "
+             "it is lower):", "", paired, ""]
   if folder.name == "ablations":
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
   if folder.name == "enhancement":

@@ -124,3 +124,15 @@ def test_the_sci_row_trains_its_enhancer_once_per_study(dataset, tmp_path, monke
   path, meta = accuracy.sci_enhancer(cfg, dataset, tmp_path / "s")
   assert calls == [accuracy.SCI_TRAINING] and meta["height"] == 32 and meta["loss_first"] == 2.0
   assert accuracy.sci_enhancer(cfg, dataset, tmp_path / "s") == (path, meta) and len(calls) == 1
+
+
+def test_each_row_is_paired_with_the_baseline_run_of_the_same_seed():
+  rows = {"monodepth2_r18": [_record("monodepth2_r18", abs_rel=a, seed=s) for s, a in ((0, 0.10), (1, 0.08))],
+          "delightmono_r18": [_record("delightmono_r18", abs_rel=a, seed=s) for s, a in ((0, 0.09), (1, 0.092),
+                                                                                         (2, 0.01))],
+          "enhance_clahe": [_record("enhance_clahe", "clahe", 0.2, seed=3)]}   # no baseline seed 3: no pair
+  lines = accuracy_report.paired_table(rows).splitlines()
+  assert len(lines) == 3   # the header, its rule and the one row with pairs; seed 2 has no baseline run
+  assert lines[2] == ("| delightmono_r18 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 % | 1 of 2 "
+                      "| seed 0: -10.0 %, seed 1: +15.0 % | +2.5 % | 1 of 2 |")
+  assert accuracy_report.paired_table({"enhance_clahe": rows["enhance_clahe"]}) == ""
