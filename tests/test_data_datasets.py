@@ -1,13 +1,11 @@
 import json
 import os
 
-import cv2
 import numpy as np
 import pytest
 
 from tests import data_trees as trees
 from delightmono_jax.data import build_dataset
-from delightmono_jax.data import hamlyn
 from delightmono_jax.data import image_io
 from delightmono_jax.data import intrinsics
 from delightmono_jax.data import splits

@@ -1,7 +1,6 @@
 """A scope's video: the field of view found, cropped, carried into the items; assumed intrinsics; folder ground
 truth (depth and poses)."""
 import json
-import os
 
 import cv2
 import numpy as np
