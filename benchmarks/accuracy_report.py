@@ -68,10 +68,15 @@ def ablation_table(rows: dict) -> str:
   return "\n".join(lines)
 
 
+def _mean_change(change: list) -> str:
+  spread = f" ± {np.std(change, ddof=1):.1f}" if len(change) > 1 else ""
+  return f"{np.mean(change):+.1f}{spread} %"
+
+
 def paired_table(rows: dict) -> str:
   """Each row against the baseline run of the same seed (one ``train.seed`` gives every row the same depth-net init
-  and batch order): abs_rel's relative change per seed, overall and in the darkest quarter, and its mean; "" when no
-  row has a seed the baseline also ran."""
+  and batch order): abs_rel's relative change per seed, overall and in the darkest quarter, and its mean (± the
+  changes' standard deviation over two or more pairs); "" when no row has a seed the baseline also ran."""
   baseline = {run["seed"]: run for run in rows.get(BASELINE, [])}
   lines = []
   for name, runs in rows.items():
@@ -82,7 +87,7 @@ def paired_table(rows: dict) -> str:
     for pick in (overall, darkest):
       change = [100 * (pick(run)["abs_rel"] / pick(base)["abs_rel"] - 1) for run, base in pairs]
       cells += [", ".join(f"seed {run['seed']}: {c:+.1f} %" for (run, _), c in zip(pairs, change)),
-                f"{np.mean(change):+.1f} %", f"{sum(c < 0 for c in change)} of {len(change)}"]
+                _mean_change(change), f"{sum(c < 0 for c in change)} of {len(change)}"]
     lines.append(f"| {name} | " + " | ".join(cells) + " |")
   if not lines:
     return ""
@@ -248,8 +253,8 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
           metrics_table(rows, reference, lambda r: darkest(r)), ""]
   paired = paired_table(rows)
   if paired:
-    text += ["Paired with the baseline run of the same seed (abs_rel's relative change; \"lower\": in how many pairs "
-             "it is lower):", "", paired, ""]
+    text += ["Paired with the baseline run of the same seed (abs_rel's relative change; the mean ± the changes' "
+             "standard deviation; \"lower\": in how many pairs it is lower):", "", paired, ""]
   if folder.name == "ablations":
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
   if folder.name == "enhancement":

@@ -133,6 +133,9 @@ def test_each_row_is_paired_with_the_baseline_run_of_the_same_seed():
           "enhance_clahe": [_record("enhance_clahe", "clahe", 0.2, seed=3)]}   # no baseline seed 3: no pair
   lines = accuracy_report.paired_table(rows).splitlines()
   assert len(lines) == 3   # the header, its rule and the one row with pairs; seed 2 has no baseline run
-  assert lines[2] == ("| delightmono_r18 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 % | 1 of 2 "
-                      "| seed 0: -10.0 %, seed 1: +15.0 % | +2.5 % | 1 of 2 |")
+  # the changes' standard deviation: |-10 - 15| / sqrt(2) = 17.7
+  assert lines[2] == ("| delightmono_r18 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 % | 1 of 2 "
+                      "| seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 % | 1 of 2 |")
+  single = accuracy_report.paired_table({k: rows[k][:1] for k in ("monodepth2_r18", "delightmono_r18")})
+  assert single.splitlines()[2].split(" | ")[2] == "-10.0 %"   # one pair: no spread
   assert accuracy_report.paired_table({"enhance_clahe": rows["enhance_clahe"]}) == ""
