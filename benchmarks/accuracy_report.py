@@ -63,8 +63,8 @@ def ablation_table(rows: dict) -> str:
   for name, runs in rows.items():
     loss = runs[0]["config"]["loss"]
     marks = " | ".join("✓" if loss[f"use_{term}"] else "" for term, _ in TERMS)
-    lines.append(f"| {marks} | {len(runs)} | " + " | ".join(_cell([overall(r)[k] for r in runs])
-                                                            for k in ("abs_rel", "sq_rel", "rmse")) + f" | <!-- {name} -->")
+    cells = " | ".join(_cell([overall(r)[k] for r in runs]) for k in ("abs_rel", "sq_rel", "rmse"))
+    lines.append(f"| {marks} | {len(runs)} | {cells} | <!-- {name} -->")
   return "\n".join(lines)
 
 
