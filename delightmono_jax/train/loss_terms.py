@@ -18,6 +18,7 @@ saturated pixels (specular highlights) of the target and of each source.
 """
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from delightmono_jax.ops import geometry, illumination, losses, masks, metrics
 from delightmono_jax.ops.images import to_float
@@ -72,20 +73,29 @@ def _photometric_masks(frames, fov, loss_cfg):
   return valid
 
 
-def _min_reprojection_loss(sources, target, depth, transforms, K, automask, ssim_weight, rng, valid):
+def _warp_sources(images, depth, transforms, K, valid):
+  """Every source frame of each of ``images`` (``[F-1, B, H, W, C]`` each: the frames, their reflectances) warped
+  into the target by one bilinear sampling per source frame, together with its invalid pixels' indicator, which
+  samples to exactly 0 where no bilinear weight falls on one. -> (per image, the warped sources ``[F-1]`` of
+  ``[B, H, W, C]``; the invalid samples ``[F-1]`` of ``[B, H, W, 1]``)."""
+  ends = np.cumsum([image.shape[-1] for image in images]).tolist()
+  warped = [geometry.inverse_warp(jnp.concatenate([*(image[i] for image in images), 1.0 - valid[i + 1]], axis=-1),
+                                  depth, transforms[i], K)[0] for i in range(images[0].shape[0])]
+  per_image = [[w[..., start:end] for w in warped] for start, end in zip([0, *ends], ends)]
+  return per_image, [w[..., ends[-1]:] for w in warped]
+
+
+def _min_reprojection_loss(warped, invalid, sources, target, automask, ssim_weight, rng, valid):
   """Mean over the valid pixels of the per-pixel minimum over warped sources (and, with automask, unwarped ones).
 
-  ``valid [F, B, H, W, 1]``: what the target (0) and each source may be read at. Each source is warped together
-  with its invalid pixels' indicator, which samples to exactly 0 where no bilinear weight falls on one, so a
-  candidate counts where its SSIM window reads valid target pixels and valid warped samples only.
+  ``warped``, ``invalid``: from ``_warp_sources``; ``valid [F, B, H, W, 1]``: what the target (0) and each source
+  may be read at. A candidate counts where its SSIM window reads valid target pixels and valid warped samples only.
   """
   errors, errors_valid, identity, identity_valid = [], [], [], []
   for i in range(sources.shape[0]):
-    warped = geometry.inverse_warp(jnp.concatenate([sources[i], 1.0 - valid[i + 1]], axis=-1), depth, transforms[i],
-                                   K)[0]
-    errors.append(losses.photometric_error(warped[..., :-1], target, ssim_weight))
+    errors.append(losses.photometric_error(warped[i], target, ssim_weight))
     # "not outside" rather than "inside": a NaN sample (a broken K or depth) stays valid and shows in the loss
-    errors_valid.append(masks.inside_windows(valid[0] * jnp.logical_not(warped[..., -1:] > 0)))
+    errors_valid.append(masks.inside_windows(valid[0] * jnp.logical_not(invalid[i] > 0)))
     if automask:
       identity.append(losses.photometric_error(sources[i], target, ssim_weight))
       identity_valid.append(masks.inside_windows(valid[0] * valid[i + 1]))
@@ -140,12 +150,18 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   for i, s in enumerate(scales):
     disp = outputs["disps"][s]
     depth = metrics.full_resolution_depth(disp, cfg.model.min_depth, cfg.model.max_depth, height, width)
+    # (sources, target, the term's values, its noise key) of each photometric term; the frames and their
+    # reflectances share each warp's sampling coordinates, so one sampling per source frame serves both
+    photometric = []
     if loss_cfg.use_pe_image:
-      pe_image.append(_min_reprojection_loss(sources, target, depth, transforms, K, loss_cfg.automask,
-                                             loss_cfg.ssim_weight, rngs[2 * i], valid))
+      photometric.append((sources, target, pe_image, rngs[2 * i]))
     if loss_cfg.use_pe_reflectance:
-      pe_refl.append(_min_reprojection_loss(refl_sources, refl_target, depth, transforms, K, loss_cfg.automask,
-                                            loss_cfg.ssim_weight, rngs[2 * i + 1], valid))
+      photometric.append((refl_sources, refl_target, pe_refl, rngs[2 * i + 1]))
+    if photometric:
+      warped, invalid = _warp_sources([term[0] for term in photometric], depth, transforms, K, valid)
+      for (term_sources, term_target, values, key), term_warped in zip(photometric, warped):
+        values.append(_min_reprojection_loss(term_warped, invalid, term_sources, term_target, loss_cfg.automask,
+                                             loss_cfg.ssim_weight, key, valid))
     if loss_cfg.use_smoothness:
       fov_s = masks.shrink(fov, 2**s)
       normalised = disp / (masks.masked_mean(disp, fov_s, axis=(1, 2, 3), keepdims=True) + 1e-7)
