@@ -27,13 +27,14 @@ def test_the_old_version_is_the_committed_source_run_afresh():
 
 
 def test_only_the_replacement_s_own_functions_stand_in_and_all_come_back():
-  target = _module("target", "import math\ndef f(): return 'new f'\ndef g(): return 'new g'\ndef h(): return f()\n")
-  old = _module("old", "from math import sqrt\ndef f(): return 'old f'\ndef h(): return f()\ndef only_old(): pass\n")
+  both = "from textwrap import dedent\n"   # a Python function both import: the target's stays
+  target = _module("target", both + "def f(): return 'new f'\ndef g(): return 'new g'\ndef h(): return f()\n")
+  old = _module("old", both + "def f(): return 'old f'\ndef h(): return f()\ndef only_old(): pass\n")
   original_f, original_h = target.f, target.h
   with step_ab.swapped(target, old) as names:
-    assert sorted(names) == ["f", "h"]   # not sqrt (imported), not only_old (the target has none)
+    assert sorted(names) == ["f", "h"]   # not dedent (imported), not only_old (the target has none)
     assert target.f() == "old f" and target.g() == "new g" and target.h() == "old f"
-    assert not hasattr(target, "only_old") and not hasattr(target, "sqrt")
+    assert not hasattr(target, "only_old")
   assert target.f is original_f and target.h is original_h
   with pytest.raises(RuntimeError), step_ab.swapped(target, old):
     raise RuntimeError("a failed compile")
