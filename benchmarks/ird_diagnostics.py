@@ -5,6 +5,9 @@ On ``--frames`` evenly spaced snippets of a split (no augmentation), with the ch
 in training mode (as the step sees them):
 - every enabled term's value and the norm of its gradient on each parameter group (the routed gradients the train
   step applies: ``train.step.loss_and_aux``, one compiled ``jax.grad`` run once per term);
+- the depth net's sigmoid disparity at each scale: mean, range, the fraction of pixels at exactly 1 in float32
+  (where the sigmoid's derivative, computed as ``s (1 - s)``, is exactly 0: no term can move such a pixel) or below
+  1e-6, and the spread within a frame (std / mean, averaged over the frames; 0 is a constant depth);
 - the light field's theta and centre (mean and spread over the frames), and the Pearson correlation of L, of
   L * A and of R with the ground-truth illumination and albedo (grey, valid pixels);
 - ``--out PNG``: one row per frame: input | R | L | attenuation A | R L A | the degraded input | gt albedo |
@@ -37,6 +40,19 @@ from delightmono_jax.train.step import loss_and_aux
 def _pearson(a, b, mask) -> float:
   a, b = np.asarray(a, np.float64)[mask], np.asarray(b, np.float64)[mask]
   return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
+
+
+def disparity_scales(disps: dict) -> dict:
+  """``{scale: sigmoid disparity [B, h, w, 1]}`` -> ``{scale: {mean, min, max, at_one, below_1e-6, spread}}``:
+  the fractions of pixels at exactly 1.0 and below 1e-6, and the mean over frames of each frame's std / mean."""
+  report = {}
+  for scale, disp in sorted(disps.items()):
+    disp = np.asarray(disp, np.float32).reshape(len(disp), -1)
+    spread = disp.std(axis=1, dtype=np.float64) / np.maximum(disp.mean(axis=1, dtype=np.float64), 1e-30)
+    report[scale] = {"mean": float(disp.mean()), "min": float(disp.min()), "max": float(disp.max()),
+                     "at_one": float(np.mean(disp == 1.0)), "below_1e-6": float(np.mean(disp < 1e-6)),
+                     "spread": float(spread.mean())}
+  return report
 
 
 def _tile(image) -> np.ndarray:
@@ -75,9 +91,10 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
   weights = np.array([getattr(cfg.loss, f"w_{n}") for n in names], np.float32)
 
   @jax.jit
-  def values_and_group_norms(params, selection):
+  def values_and_group_norms(params, stats, batch, selection):
     """The terms, and the norm per group of the gradient of ``sum(selection * terms)``: one compiled program,
-    run once per term with a one-hot ``selection`` (0 x a finite term contributes exact zeros)."""
+    run once per term with a one-hot ``selection`` (0 x a finite term contributes exact zeros). The batch is an
+    argument, not a closed-over constant, which XLA would spend minutes constant-folding."""
     def selected(p):
       values = loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0]
       return jnp.sum(selection * jnp.stack([values[n] for n in names])), values
@@ -89,10 +106,17 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
   print(f"| term | value | weight | {' | '.join(models.GROUPS)} |")
   print("| --- | --- | --- |" + " --- |" * len(models.GROUPS))
   for i, term in enumerate(names):
-    values, norms = values_and_group_norms(params, weights * np.eye(len(names), dtype=np.float32)[i])
+    values, norms = values_and_group_norms(params, stats, batch, weights * np.eye(len(names), dtype=np.float32)[i])
     print(f"| {term} | {float(values[term]):.5f} | {weights[i]:g} | " + " | ".join(f"{n:.3e}" for n in norms) + " |")
 
   needs = delightmono.Needs.for_training(cfg)
+  clean, _ = jax.jit(lambda v, images: delightmono.forward(networks, cfg.model, v, images, False,
+                                                           delightmono.Needs()))(variables, batch["images"])
+  print("depth net's sigmoid disparity per scale (clean frames; at 1: exactly 1.0, zero gradient):")
+  for scale, row in disparity_scales(clean["disps"]).items():
+    print(f"  scale {scale}: mean {row['mean']:.4g}, range {row['min']:.3g}-{row['max']:.3g}, at 1 "
+          f"{100 * row['at_one']:.1f} %, below 1e-6 {100 * row['below_1e-6']:.1f} %, spread in a frame "
+          f"{row['spread']:.4f}")
   if not needs.light:
     return
   needs = dataclasses.replace(needs, degradation=delightmono.Degradation.from_loss(cfg.loss))  # L_dg's input, shown

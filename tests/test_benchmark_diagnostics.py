@@ -6,6 +6,8 @@ import pathlib
 
 import cv2
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from benchmarks import ird_diagnostics, learnability, photometric_signal
@@ -56,5 +58,23 @@ def test_ird_diagnostics_routes_each_term_to_its_groups_and_draws_the_panel(rend
   for term, norms in rows.items():
     reached = {g for g, n in zip(models.GROUPS, norms) if n > 0}
     assert reached == {g for g, terms in PAPER_GROUP_TERMS.items() if term in terms}, term
+  assert printed.count("  scale ") == len(cfg.model.scales)
   assert "light field: theta" in printed and "Pearson correlation" in printed
   assert cv2.imread(str(panel)).shape == (2 * 32, 8 * 32, 3)     # 2 frames x 8 tiles
+
+
+def test_disparity_scales_counts_saturated_pixels_and_the_spread_in_each_frame():
+  frames = np.array([[1.0, 1.0, 0.25, 0.25], [1e-7, 1e-7, 1e-7, 1e-7], [np.nextafter(np.float32(1), 0)] * 4],
+                    np.float32).reshape(3, 2, 2, 1)
+  row = ird_diagnostics.disparity_scales({0: frames})[0]
+  assert row["at_one"] == pytest.approx(2 / 12)          # just below 1.0 is not saturated
+  assert row["below_1e-6"] == pytest.approx(4 / 12)
+  assert row["spread"] == pytest.approx((0.375 / 0.625 + 0 + 0) / 3, rel=1e-5)   # [1, 1, .25, .25]: std .375
+  assert (row["min"], row["max"]) == (pytest.approx(1e-7), 1.0)
+
+
+def test_a_sigmoid_at_exactly_one_passes_no_gradient_and_one_near_zero_still_does():
+  """What the report's 'at 1' column rests on: d sigmoid / dx is computed as s (1 - s) in float32."""
+  saturated = jnp.float32(20.0)
+  assert jax.nn.sigmoid(saturated) == 1.0 and jax.grad(jax.nn.sigmoid)(saturated) == 0.0
+  assert jax.grad(jax.nn.sigmoid)(-saturated) > 0
