@@ -5,9 +5,10 @@ On ``--frames`` evenly spaced snippets of a split (no augmentation), with the ch
 in training mode (as the step sees them):
 - every enabled term's value and the norm of its gradient on each parameter group (the routed gradients the train
   step applies: ``train.step.loss_and_aux``, one compiled ``jax.grad`` run once per term);
-- the depth net's sigmoid disparity at each scale: mean, range, the fraction of pixels at exactly 1 in float32
-  (where the sigmoid's derivative, computed as ``s (1 - s)``, is exactly 0: no term can move such a pixel) or below
-  1e-6, and the spread within a frame (std / mean, averaged over the frames; 0 is a constant depth);
+- the depth net's sigmoid disparity at each scale (running statistics, as evaluation runs it): mean, range, the
+  fraction of pixels at exactly 1 in float32 (where the sigmoid's derivative, computed as ``s (1 - s)``, is exactly
+  0: no term can move such a pixel) or below 1e-6, and the spread within a frame (std / mean, averaged over the
+  frames; 0 is a constant depth);
 - the light field's theta and centre (mean and spread over the frames), and the Pearson correlation of L, of
   L * A and of R with the ground-truth illumination and albedo (grey, valid pixels);
 - ``--out PNG``: one row per frame: input | R | L | attenuation A | R L A | the degraded input | gt albedo |

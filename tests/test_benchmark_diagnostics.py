@@ -78,3 +78,11 @@ def test_a_sigmoid_at_exactly_one_passes_no_gradient_and_one_near_zero_still_doe
   saturated = jnp.float32(20.0)
   assert jax.nn.sigmoid(saturated) == 1.0 and jax.grad(jax.nn.sigmoid)(saturated) == 0.0
   assert jax.grad(jax.nn.sigmoid)(-saturated) > 0
+
+
+def test_pytorch_s_sigmoid_passes_no_gradient_at_exactly_one_either():
+  """The claim of RESULTS.md's diagnosis that a PyTorch depth head would be stuck the same way."""
+  torch = pytest.importorskip("torch")
+  logits = torch.tensor([20.0, -20.0], requires_grad=True)
+  torch.sigmoid(logits).sum().backward()
+  assert torch.sigmoid(logits)[0].item() == 1.0 and logits.grad[0].item() == 0.0 and logits.grad[1].item() > 0
