@@ -107,9 +107,9 @@ def _as_frames(images) -> tuple[np.ndarray, bool]:
 
 
 def load_model(path: str) -> Model:
-  """A training workdir (its newest intact checkpoint) or one checkpoint step directory -> :class:`Model`.
+  """A training workdir (its latest checkpoint) or one checkpoint step directory -> :class:`Model`.
 
-  Raises ValueError (``errors.UserError``) naming the checkpoint when it is missing, damaged or written for another
-  model config."""
+  Raises ValueError (``errors.UserError``) naming the checkpoint when it is missing, damaged (then naming the older
+  step directories to pass instead) or written for another model config."""
   cfg, variables = restore_for_inference(path)
   return Model(config_lib.resolve(cfg), variables, source=f"checkpoint {str(path)!r}")

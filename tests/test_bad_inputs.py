@@ -265,6 +265,21 @@ def test_resume_refuses_changed_data_or_training_settings_unless_allowed(capsys,
   assert json.loads((workdir / "config.json").read_text())["loss"]["beta"] == 0.3
 
 
+def test_resume_into_another_train_state_is_refused_and_moves_no_checkpoint(capsys, tmp_path, trained, config_file,
+                                                                            synthetic):
+  # L_rec and L_ratio off leave the reflectance and illumination nets without a term: their optimiser states
+  # differ from the saved ones, so no checkpoint of the run can be loaded into this state
+  workdir = copy_run(trained, tmp_path)
+  refused(capsys, train_argv(config_file, synthetic, workdir, "--resume", "--allow-config-change", "train.max_steps=3",
+                             "loss.use_reconstruction=false", "loss.use_ratio=false"),
+          r"checkpoint .*checkpoints/2 holds another train state than this config builds: \d+ arrays only in the "
+          r"checkpoint \(first: opt_state/inner_states/illumination/.*The checkpoint is untouched", unchanged=[workdir])
+  assert sorted(p.name for p in (workdir / "checkpoints").iterdir()) == ["1", "2"]
+  refused(capsys, train_argv(config_file, synthetic, workdir, "--resume", "train.max_steps=3",
+                             "train.pose_source=ground_truth"),
+          r"--resume: this config changes .*train\.pose_source: 'network' -> 'ground_truth'", unchanged=[workdir])
+
+
 def test_resume_of_another_model_is_refused(capsys, tmp_path, trained, config_file, synthetic):
   workdir = copy_run(trained, tmp_path)
   refused(capsys, train_argv(config_file, synthetic, workdir, "--resume", "model.pose_scale=0.001",
@@ -295,7 +310,8 @@ def test_a_damaged_checkpoint_is_refused_by_inference_and_skipped_by_resume(caps
   refused(capsys, ["evaluate", "--checkpoint", workdir, "--data", synthetic, "--out", tmp_path / "e"],
           rf"checkpoint .*checkpoints/2 is damaged: .*{name}", unchanged=[workdir])
   refused(capsys, ["predict", "--checkpoint", workdir, "--input", frames, "--out", tmp_path / "p"],
-          rf"checkpoint .*checkpoints/2 is damaged: .*{name}", unchanged=[workdir])
+          rf"checkpoint .*checkpoints/2 is damaged: .*{name}.*; pass an older step directory \(.*checkpoints/1\)$",
+          unchanged=[workdir])
   assert not (tmp_path / "p").exists() and not list(tmp_path.glob("e.*"))
   assert main(train_argv(config_file, synthetic, workdir, "--resume", "train.max_steps=3")) == 0
   err = capsys.readouterr().err

@@ -36,6 +36,7 @@ def test_prepare_scared_with_given_splits_checks_their_lines(tmp_path):
                                                              ("dataset2/keyframe1", 9, "l")])
   with pytest.raises(FileNotFoundError, match=r"train_files.txt:2: frame 9"):
     cli.main(["--debug", "prepare", "scared", "--raw", raw, "--out", out, "--splits", given])
+  assert not os.path.exists(out)              # a failed run leaves nothing that looks prepared
   assert cli.main(["prepare", "scared", "--raw", raw, "--out", out, "--splits", given, "--skip-bad"]) == 0
   assert [s.frame for s in splits.read_split(splits.split_path(out, "train"))] == [2]
 
@@ -49,6 +50,22 @@ def test_prepare_hamlyn_writes_the_layout_and_splits(tmp_path):
   ds = build_dataset("hamlyn", out, "train", 16, 32, (0, -1, 1), augment=False)
   assert [r for r, _ in trees.decode(ds[0]["images"])] == pytest.approx(
       [trees.frame_code(n) for n in (1, 0, 2)], abs=3)
+
+
+@pytest.mark.parametrize("source", ["scared", "hamlyn"])
+def test_prepare_refuses_a_folder_that_holds_an_earlier_tree_and_keeps_it(tmp_path, capsys, source):
+  raw, out = str(tmp_path / "raw"), tmp_path / "out"
+  if source == "scared":
+    trees.make_scared_raw(raw, dataset=1, keyframe=3, frames=3)
+  else:
+    trees.make_hamlyn_raw(raw, sequences=(2,), frames=3, width=64)
+  (out / "splits").mkdir(parents=True)
+  (out / "splits" / "test_files.txt").write_text("an earlier split\n")
+  assert cli.main(["prepare", source, "--raw", raw, "--out", str(out)]) == 2
+  err = capsys.readouterr().err
+  assert f"--out {str(out)!r} is not empty (1 entries, e.g. 'splits'); choose an empty folder" in err
+  assert sorted(p.name for p in out.rglob("*")) == ["splits", "test_files.txt"]
+  assert (out / "splits" / "test_files.txt").read_text() == "an earlier split\n"
 
 
 def test_prepare_video_every_n(tmp_path, capsys):

@@ -3,6 +3,7 @@ import argparse
 import dataclasses
 import json
 import os
+import threading
 
 import cv2
 import jax
@@ -154,6 +155,78 @@ def test_predict_video_with_fixed_and_median_gt_scales(tmp_path, model):
   assert len(json.loads((median / "predict.json").read_text())["scale"]["ratios"]) == 3
 
 
+def truncated_video(path, frames=12):
+  """An MJPG clip whose container announces ``frames`` frames, cut to its first half of bytes."""
+  writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5.0, (WIDTH, HEIGHT))
+  rng = np.random.default_rng(2)
+  for _ in range(frames):
+    writer.write(rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8))
+  writer.release()
+  path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+  return path
+
+
+def test_a_video_that_stops_decoding_fails_or_with_skip_bad_lists_its_missing_frames(tmp_path, model):
+  cfg, _, predictor = model
+  video = truncated_video(tmp_path / "cut.avi")
+  with pytest.raises(ValueError, match=r"cut.avi': frame \d+ of 12 cannot be read; pass --skip-bad"):
+    predict_cli.predict(parse(["--input", str(video), "--out", str(tmp_path / "out"), "--mask", "none"]), cfg,
+                        predictor)
+  assert not (tmp_path / "out").exists()
+  out = tmp_path / "skipped"
+  predict_cli.predict(parse(["--input", str(video), "--out", str(out), "--mask", "none", "--skip-bad"]), cfg,
+                      predictor)
+  meta = json.loads((out / "predict.json").read_text())
+  written = sorted(p.stem for p in (out / "depth").iterdir())
+  assert 0 < meta["num_frames"] == len(written) < 12
+  assert len(meta["skipped_frames"]) == 12 - len(written)
+  assert written == [f"{i:06d}" for i in range(len(written))]
+  assert f"frame {len(written)} of 12 cannot be read" in meta["skipped_frames"][0]
+
+
+def test_skip_bad_leaves_out_a_corrupt_or_resized_frame_of_a_folder(tmp_path, model):
+  cfg, _, predictor = model
+  folder = frames_folder(tmp_path / "frames", n=5)
+  (folder / "000001.png").write_bytes(b"garbage")
+  image_io.write_rgb(str(folder / "000003.png"), np.zeros((50, 60, 3), np.uint8))
+  out = tmp_path / "out"
+  predict_cli.predict(parse(["--input", str(folder), "--out", str(out), "--batch-size", "2", "--skip-bad"]), cfg,
+                      predictor)
+  assert sorted(p.stem for p in (out / "depth").iterdir()) == ["000000", "000002", "000004"]
+  skipped = json.loads((out / "predict.json").read_text())["skipped_frames"]
+  assert len(skipped) == 2 and "000001.png" in skipped[0] and "000003.png is 60x50" in skipped[1]
+
+
+def test_a_failed_run_stops_its_reader_thread(tmp_path, model):
+  # a reader left inside OpenCV's decoder when the interpreter exits aborts the process (SIGABRT, not exit code 2)
+  cfg, _, _ = model
+  video = truncated_video(tmp_path / "cut.avi", frames=40)
+
+  def failing(images):
+    raise RuntimeError("model failed")
+
+  before = set(threading.enumerate())
+  with pytest.raises(RuntimeError, match="model failed"):
+    predict_cli.predict(parse(["--input", str(video), "--out", str(tmp_path / "out"), "--batch-size", "1",
+                               "--mask", "none", "--skip-bad"]), cfg, failing)
+  assert set(threading.enumerate()) <= before
+
+
+def test_median_gt_scaling_checks_every_frames_ground_truth_before_any_model_runs(tmp_path):
+  folder = frames_folder(tmp_path / "frames", n=3)
+  gt = tmp_path / "gt"
+  with pytest.raises(FileNotFoundError, match="gt_depth .*gt' is not a folder"):
+    predict_lib.plan(str(folder), scale="median-gt", gt_depth=str(gt))
+  gt.mkdir()
+  np.save(gt / "000000.npy", np.ones((4, 4), np.float32))
+  cv2.imwrite(str(gt / "000002.png"), np.ones((4, 4), np.uint16))
+  with pytest.raises(FileNotFoundError, match=r"no 000001.npy or 000001.png, the ground truth of frame 000001 \(1 "
+                                              r"of the input's 3 frames have none\)"):
+    predict_lib.plan(str(folder), scale="median-gt", gt_depth=str(gt))
+  np.save(gt / "000001.npy", np.ones((4, 4), np.float32))
+  assert predict_lib.plan(str(folder), scale="median-gt", gt_depth=str(gt)).scale_mode == "median-gt"
+
+
 def test_mixed_sizes_fail_and_leave_nothing(tmp_path, model):
   cfg, _, predictor = model
   folder = frames_folder(tmp_path / "frames", n=4)
@@ -201,9 +274,10 @@ def test_bad_inputs_give_clear_errors(tmp_path, model):
                           predictor)
   (tmp_path / "gt").mkdir()
   np.save(tmp_path / "gt" / "000000.npy", np.ones((48, 60), np.float32))
-  with pytest.raises(FileNotFoundError, match=r"ground-truth depth '.*gt/000001.npy' \(or .png\) does not exist"):
+  with pytest.raises(FileNotFoundError, match=r"gt_depth '.*gt': no 000001.npy or 000001.png"):
     predict_cli.predict(parse(["--input", str(folder), "--out", str(tmp_path / "o4"), "--scale", "median-gt",
                                "--gt-depth", str(tmp_path / "gt")]), cfg, predictor)
+  assert not (tmp_path / "o4").exists()
   (tmp_path / "full").mkdir()
   (tmp_path / "full" / "x").write_text("x")
   with pytest.raises(ValueError, match="not an empty folder"):

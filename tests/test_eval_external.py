@@ -196,6 +196,19 @@ def test_predictions_of_the_wrong_rank_are_errors(tmp_path, root):
     external(tmp_path / "disps.txt", root)
 
 
+def test_an_unreadable_or_pickled_prediction_file_is_named(tmp_path, root):
+  (tmp_path / "junk.npy").write_bytes(b"not an array")
+  with pytest.raises(ValueError, match=re.escape(f"--pred-disps '{tmp_path / 'junk.npy'}' cannot be read as a .npy")):
+    external(tmp_path / "junk.npy", root)
+  folder = tmp_path / "folder"
+  folder.mkdir()
+  np.save(folder / "000000.npy", np.ones((32, 32), np.float32))
+  np.save(folder / "000001.npy", np.array([{"code": "pickled"}], dtype=object))
+  with pytest.raises(ValueError, match=re.escape(f"--pred-disps prediction '{folder / '000001.npy'}' cannot be read "
+                                                 "as a .npy array (Object arrays cannot be loaded")):
+    external(folder, root)
+
+
 def test_the_command_line_refuses_what_it_cannot_score(tmp_path, root, scored):
   _, disps = scored
   path = tmp_path / "disps.npy"

@@ -131,7 +131,7 @@ def test_depth_png_scale_invalid_and_out_of_range(tmp_path):
   png = image_io.depth_to_png(depth)
   np.testing.assert_array_equal(png, [[0, 256, 9536], [0, 65533, 0], [0, 0, 65535]])
   path = tmp_path / "d.png"
-  export.write_image(path, png)
+  image_io.write_image(path, png)
   back = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
   assert back.dtype == np.uint16
   np.testing.assert_array_equal(back, png)
@@ -147,5 +147,5 @@ def test_colour_depth_near_is_the_top_of_the_colormap():
 
 
 def test_write_image_raises_on_bad_path(tmp_path):
-  with pytest.raises(ValueError, match="could not write"):
-    export.write_image(tmp_path / "missing_dir" / "x.png", np.zeros((2, 2), np.uint8))
+  with pytest.raises(ValueError, match="cannot write image .*missing_dir/x.png"):
+    image_io.write_image(tmp_path / "missing_dir" / "x.png", np.zeros((2, 2), np.uint8))

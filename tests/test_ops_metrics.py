@@ -47,14 +47,3 @@ def test_invalid_gt_is_masked_and_clipping_happens_after_scaling():
 def test_empty_ground_truth_raises():
   with pytest.raises(ValueError, match="no valid ground-truth"):
     metrics.depth_errors(np.zeros((3, 3)), np.ones((3, 3)))
-
-
-def test_mean_over_frames_reports_protocol():
-  gt = [np.full((2, 2), 10.0), np.array([[2.0, 4.0]])]
-  pred = [np.full((2, 2), 1.0), np.array([[1.0, 1.0]])]
-  result = metrics.mean_depth_errors(gt, pred, median_scaling=False, max_depth=150.0)
-  first = metrics.depth_errors(gt[0], pred[0], median_scaling=False)
-  second = metrics.depth_errors(gt[1], pred[1], median_scaling=False)
-  assert result["metrics"]["abs_rel"] == pytest.approx((first["abs_rel"] + second["abs_rel"]) / 2)
-  assert result["num_frames"] == 2
-  assert "no scaling" in result["protocol"] and "150" in result["protocol"]

@@ -31,29 +31,39 @@ def list_frames(folder: str) -> list[str]:
                 if f.lower().endswith(IMAGE_EXTENSIONS) and f != fov_mask.MASK_FILE)
 
 
-def read_frames(files: list[str], first: str):
-  """uint8 RGB images of ``files``, each checked to have the size of the image ``first``."""
+def read_frames(files: list[str], first: str, on_bad=None):
+  """(file, uint8 RGB image) of ``files``, each checked to have the size of the image ``first``. A file that cannot
+  be decoded or has another size raises ValueError naming it, or with ``on_bad(message)`` is passed to it and left
+  out."""
   expected = None
   for file in files:
-    image = image_io.read_rgb(file)
-    expected = expected or (image.shape if file == first else image_io.read_rgb(first).shape)
-    if image.shape != expected:
-      raise ValueError(f"folder {os.path.dirname(file)!r}: {os.path.basename(file)} is {image.shape[1]}x"
-                       f"{image.shape[0]} but {os.path.basename(first)} is {expected[1]}x{expected[0]}; every frame "
-                       "of a folder must have the same size")
-    yield image
+    try:
+      image = image_io.read_rgb(file)
+      expected = expected or (image.shape if file == first else image_io.read_rgb(first).shape)
+      if image.shape != expected:
+        raise ValueError(f"folder {os.path.dirname(file)!r}: {os.path.basename(file)} is {image.shape[1]}x"
+                         f"{image.shape[0]} but {os.path.basename(first)} is {expected[1]}x{expected[0]}; every "
+                         "frame of a folder must have the same size")
+    except (OSError, ValueError) as error:
+      if on_bad is None:
+        raise
+      on_bad(str(error))
+      continue
+    yield file, image
 
 
-def frames_fov_mask(path: str, files: list[str]) -> tuple[np.ndarray, str]:
+def frames_fov_mask(path: str, files: list[str], skip_bad: bool = False) -> tuple[np.ndarray, str]:
   """The field of view of a video (``files`` empty) or of the image ``files`` of a folder: the ``mask.png`` beside
-  them, else estimated from up to ``fov_mask.MAX_SAMPLES`` frames. -> (mask, where it came from)."""
+  them, else estimated from up to ``fov_mask.MAX_SAMPLES`` frames (``skip_bad``: those that can be read).
+  -> (mask, where it came from)."""
   base = os.path.dirname(os.path.abspath(path)) if not files else path
   mask_file = os.path.join(base, fov_mask.MASK_FILE)
   first = image_io.read_rgb(files[0]) if files else next(fov_mask.video_frames(path, 1), None)
   if os.path.isfile(mask_file):
     return fov_mask.read(mask_file, None if first is None else first.shape[:2]), mask_file
   if files:
-    frames = read_frames([files[i] for i in fov_mask.evenly_spaced(len(files))], files[0])
+    sample = [files[i] for i in fov_mask.evenly_spaced(len(files))]
+    frames = (image for _, image in read_frames(sample, files[0], (lambda _: None) if skip_bad else None))
   else:
     frames = fov_mask.video_frames(path)
   return fov_mask.estimate(frames, path), f"estimated from the frames of {path}"

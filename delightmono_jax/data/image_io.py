@@ -26,11 +26,17 @@ def read_rgb(path: str, where: str = "") -> np.ndarray:
   return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
+def write_image(path, image: np.ndarray) -> None:
+  """``cv2.imwrite`` of a BGR or grey image that raises, naming the file, instead of returning False (a full disk,
+  a missing folder)."""
+  if not cv2.imwrite(str(path), np.ascontiguousarray(image)):
+    raise ValueError(f"cannot write image {str(path)!r}")
+
+
 def write_rgb(path: str, image: np.ndarray) -> None:
   """uint8 ``[H, W, 3]`` RGB -> PNG/JPG (cv2 stores BGR)."""
   os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-  if not cv2.imwrite(path, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR)):
-    raise ValueError(f"cannot write image {path!r}")
+  write_image(path, cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
 
 
 def read_depth_png(path: str, scale: float = 1.0) -> np.ndarray:

@@ -8,6 +8,7 @@ Hamlyn: ``RAW/rectifiedNN/{image01,image02,depth01}/NAME`` + ``intrinsics.txt`` 
 {image01,image02}/{n:010d}.jpg``, ``depth01/{n:010d}.png``, ``intrinsics.json``, split files.
 A user's video: see ``prepare_video``.
 """
+import contextlib
 import dataclasses
 import logging
 import os
@@ -16,7 +17,6 @@ import shutil
 import tarfile
 import tempfile
 
-import cv2
 import numpy as np
 
 from delightmono_jax.data import image_io
@@ -51,6 +51,32 @@ def bad_item(report: Report, skip_bad: bool, message: str, error=ValueError):
     raise error(message)
   report.skipped.append(message)
   _log.warning("skipped: %s", message)
+
+
+def check_out(out: str, overwrite: bool = False, flag: str = "") -> None:
+  """A non-empty ``out`` is refused unless ``overwrite`` (a second run into it would mix its frames and splits with
+  the earlier ones); ``flag``: how the command lets the user overwrite, if it can."""
+  entries = sorted(os.listdir(out)) if os.path.isdir(out) else []
+  if entries and not overwrite:
+    raise FileExistsError(f"--out {out!r} is not empty ({len(entries)} entries, e.g. {entries[0]!r}); choose an empty "
+                          f"folder{', or pass ' + flag if flag else ''}")
+
+
+@contextlib.contextmanager
+def _new_out(out: str):
+  """Refuses a non-empty ``out``; if the block fails, removes what it wrote there, so that a failed run leaves no
+  tree that looks prepared and a rerun finds ``out`` empty."""
+  check_out(out)
+  existed = os.path.isdir(out)
+  try:
+    yield
+  except BaseException:
+    for name in os.listdir(out) if existed else []:
+      path = os.path.join(out, name)
+      shutil.rmtree(path) if os.path.isdir(path) and not os.path.islink(path) else os.remove(path)
+    if not existed:
+      shutil.rmtree(out, ignore_errors=True)
+    raise
 
 
 def _link_or_copy(source: str, target: str) -> None:
@@ -118,8 +144,8 @@ def extract_left_frames(video: str, target_dir: str) -> int:
   count = 0
   for count, (_, frame) in enumerate(video_lib.frames(video), 1):
     left = frame[: frame.shape[0] // 2]
-    cv2.imwrite(os.path.join(target_dir, splits.scared_image_name(splits.scared_frame_from_video_index(count - 1))),
-                left)
+    image_io.write_image(os.path.join(target_dir, splits.scared_image_name(splits.scared_frame_from_video_index(
+        count - 1))), left)
   if count == 0:
     raise ValueError(f"video {video!r} holds no readable frame")
   return count
@@ -129,61 +155,62 @@ def prepare_scared(raw: str, out: str, splits_dir: str | None = None, test_keyfr
                    val_every: int = 10, skip_bad: bool = False) -> Report:
   """See the module docstring. ``splits_dir`` (with ``{train,val,test}_files.txt``, e.g. AF-SfMLearner's
   ``splits/endovis``) replaces the generated splits; its lines are checked against the extracted frames."""
-  report = Report()
-  keyframes = find_scared_keyframes(raw)
-  if not keyframes:
-    raise FileNotFoundError(f"no dataset_N/keyframe_M folders under {raw!r} (expected raw SCARED)")
-  frames, points = {}, {}
-  bar = Progress("prepare", len(keyframes), "keyframes")
-  with tempfile.TemporaryDirectory() as scratch:
-    for done, (dataset, keyframe, path) in enumerate(keyframes):
-      seq = splits.scared_sequence_name(dataset, keyframe)
-      bar.update(done, seq)
-      video = os.path.join(path, "data", "rgb.mp4")
-      if not os.path.isfile(video):
-        report.skipped.append(f"{path}: no data/rgb.mp4 (keyframe without video)")
-        continue
-      count = extract_left_frames(video, os.path.join(out, seq, "image_02", "data"))
-      frames[seq] = list(range(1, count + 1))
-      points[seq] = _scene_points_dir(os.path.join(path, "data"), scratch)
-      report.sequences += 1
-      report.frames += count
-    bar.update(len(keyframes))
-    bar.close()
-    if splits_dir:
-      lines, present = {}, {seq: set(ns) for seq, ns in frames.items()}
-      for name in ("train", "val", "test"):
-        source = os.path.join(splits_dir, f"{name}_files.txt")
-        if not os.path.isfile(source):
+  with _new_out(out):
+    report = Report()
+    keyframes = find_scared_keyframes(raw)
+    if not keyframes:
+      raise FileNotFoundError(f"no dataset_N/keyframe_M folders under {raw!r} (expected raw SCARED)")
+    frames, points = {}, {}
+    bar = Progress("prepare", len(keyframes), "keyframes")
+    with tempfile.TemporaryDirectory() as scratch:
+      for done, (dataset, keyframe, path) in enumerate(keyframes):
+        seq = splits.scared_sequence_name(dataset, keyframe)
+        bar.update(done, seq)
+        video = os.path.join(path, "data", "rgb.mp4")
+        if not os.path.isfile(video):
+          report.skipped.append(f"{path}: no data/rgb.mp4 (keyframe without video)")
           continue
-        rows = []
-        for s in splits.read_split(source):
-          if s.frame in present.get(s.sequence, ()):
-            rows.append((s.sequence, s.frame, s.side))
-          else:
-            bad_item(report, skip_bad, f"{source}:{s.line}: frame {s.frame} of {s.sequence!r} was not extracted",
-                 FileNotFoundError)
-        splits.write_split(splits.split_path(out, name), rows)
-        lines[name] = rows
-        report.split_lines[name] = len(rows)
-    else:
-      with_gt = {seq: [n for n in frames[seq] if points[seq] and
-                       os.path.isfile(os.path.join(points[seq], splits.scared_gt_name(n)))]
-                 for seq in frames if seq in test_keyframes}
-      lines = _write_trainval_test(out, report, frames, set(test_keyframes), val_every, with_gt)
-    depths, kept = [], []
-    for seq, n, side in lines.get("test", []):
-      path = os.path.join(points[seq], splits.scared_gt_name(n)) if points.get(seq) else ""
-      try:
-        depths.append(image_io.read_scene_points_z(path))
-        kept.append((seq, n, side))
-      except (OSError, ValueError) as e:
-        bad_item(report, skip_bad, f"test frame {seq} {n}: {e}", type(e))
-    if kept:
-      splits.write_split(splits.split_path(out, "test"), kept)
-      report.split_lines["test"] = len(kept)
-      np.savez_compressed(os.path.join(out, "splits", "gt_depths.npz"), data=np.stack(depths))
-  return report
+        count = extract_left_frames(video, os.path.join(out, seq, "image_02", "data"))
+        frames[seq] = list(range(1, count + 1))
+        points[seq] = _scene_points_dir(os.path.join(path, "data"), scratch)
+        report.sequences += 1
+        report.frames += count
+      bar.update(len(keyframes))
+      bar.close()
+      if splits_dir:
+        lines, present = {}, {seq: set(ns) for seq, ns in frames.items()}
+        for name in ("train", "val", "test"):
+          source = os.path.join(splits_dir, f"{name}_files.txt")
+          if not os.path.isfile(source):
+            continue
+          rows = []
+          for s in splits.read_split(source):
+            if s.frame in present.get(s.sequence, ()):
+              rows.append((s.sequence, s.frame, s.side))
+            else:
+              bad_item(report, skip_bad, f"{source}:{s.line}: frame {s.frame} of {s.sequence!r} was not extracted",
+                       FileNotFoundError)
+          splits.write_split(splits.split_path(out, name), rows)
+          lines[name] = rows
+          report.split_lines[name] = len(rows)
+      else:
+        with_gt = {seq: [n for n in frames[seq] if points[seq] and
+                         os.path.isfile(os.path.join(points[seq], splits.scared_gt_name(n)))]
+                   for seq in frames if seq in test_keyframes}
+        lines = _write_trainval_test(out, report, frames, set(test_keyframes), val_every, with_gt)
+      depths, kept = [], []
+      for seq, n, side in lines.get("test", []):
+        path = os.path.join(points[seq], splits.scared_gt_name(n)) if points.get(seq) else ""
+        try:
+          depths.append(image_io.read_scene_points_z(path))
+          kept.append((seq, n, side))
+        except (OSError, ValueError) as e:
+          bad_item(report, skip_bad, f"test frame {seq} {n}: {e}", type(e))
+      if kept:
+        splits.write_split(splits.split_path(out, "test"), kept)
+        report.split_lines["test"] = len(kept)
+        np.savez_compressed(os.path.join(out, "splits", "gt_depths.npz"), data=np.stack(depths))
+    return report
 
 
 # --- Hamlyn -------------------------------------------------------------------------------------------------
@@ -222,45 +249,46 @@ def read_intrinsics_txt(path: str) -> np.ndarray:
 def prepare_hamlyn(raw: str, out: str, test_sequences=None, skip_bad: bool = False) -> Report:
   """See the module docstring. ``test_sequences`` (default: all) get ``test_files.txt`` with every frame that
   has depth (EndoDAC evaluates on all of them); the others get train/val lines (frames with both neighbours)."""
-  report = Report()
-  sequences = _hamlyn_sequences(raw)
-  if not sequences:
-    raise FileNotFoundError(f"no rectifiedNN/image01 folders under {raw!r} (expected rectified Hamlyn)")
-  frames, with_depth = {}, {}
-  bar = Progress("prepare", len(sequences), "sequences")
-  for done, (seq, folder) in enumerate(sorted(sequences.items())):
-    bar.update(done, seq)
-    images = _numbered(os.path.join(folder, "image01"), (".jpg", ".jpeg", ".png"))
-    if not images:
-      bad_item(report, skip_bad, f"{folder}/image01 holds no frames", FileNotFoundError)
-      continue
-    right = _numbered(os.path.join(folder, "image02"), (".jpg", ".jpeg", ".png"))
-    depths = _numbered(os.path.join(folder, "depth01"), (".png",))
-    first = image_io.read_rgb(next(iter(images.values())))
-    k_px = read_intrinsics_txt(os.path.join(folder, "intrinsics.txt"))
-    image_io.write_intrinsics_json(os.path.join(out, seq, "intrinsics.json"),
-                                   intrinsics.pixels_to_normalised(k_px, *first.shape[:2]), *first.shape[:2])
-    for kind, files, ext in (("image01", images, ".jpg"), ("image02", right, ".jpg"), ("depth01", depths, ".png")):
-      for n, path in files.items():
-        target = os.path.join(out, seq, kind, splits.hamlyn_frame_name(n) + ext)
-        if path.lower().endswith(ext) or (ext == ".jpg" and path.lower().endswith(".jpeg")):
-          _link_or_copy(path, target)
-        else:
-          image_io.write_rgb(target, image_io.read_rgb(path))
-    frames[seq], with_depth[seq] = sorted(images), sorted(set(images) & set(depths))
-    report.sequences += 1
-    report.frames += len(images)
-  bar.update(len(sequences))
-  bar.close()
-  tests = set(frames) if test_sequences is None else set(test_sequences)
-  lines = {"train": [], "val": [], "test": []}
-  for seq in sorted(frames):
-    if seq in tests:
-      lines["test"] += [(seq, n, "l") for n in with_depth[seq]]
-    if seq not in tests or test_sequences is None:
-      lines["train"] += [(seq, n, "l") for n in splits.frames_with_neighbours(frames[seq], (-1, 1))]
-  for name, rows in lines.items():
-    if rows:
-      splits.write_split(splits.split_path(out, name), rows)
-      report.split_lines[name] = len(rows)
-  return report
+  with _new_out(out):
+    report = Report()
+    sequences = _hamlyn_sequences(raw)
+    if not sequences:
+      raise FileNotFoundError(f"no rectifiedNN/image01 folders under {raw!r} (expected rectified Hamlyn)")
+    frames, with_depth = {}, {}
+    bar = Progress("prepare", len(sequences), "sequences")
+    for done, (seq, folder) in enumerate(sorted(sequences.items())):
+      bar.update(done, seq)
+      images = _numbered(os.path.join(folder, "image01"), (".jpg", ".jpeg", ".png"))
+      if not images:
+        bad_item(report, skip_bad, f"{folder}/image01 holds no frames", FileNotFoundError)
+        continue
+      right = _numbered(os.path.join(folder, "image02"), (".jpg", ".jpeg", ".png"))
+      depths = _numbered(os.path.join(folder, "depth01"), (".png",))
+      first = image_io.read_rgb(next(iter(images.values())))
+      k_px = read_intrinsics_txt(os.path.join(folder, "intrinsics.txt"))
+      image_io.write_intrinsics_json(os.path.join(out, seq, "intrinsics.json"),
+                                     intrinsics.pixels_to_normalised(k_px, *first.shape[:2]), *first.shape[:2])
+      for kind, files, ext in (("image01", images, ".jpg"), ("image02", right, ".jpg"), ("depth01", depths, ".png")):
+        for n, path in files.items():
+          target = os.path.join(out, seq, kind, splits.hamlyn_frame_name(n) + ext)
+          if path.lower().endswith(ext) or (ext == ".jpg" and path.lower().endswith(".jpeg")):
+            _link_or_copy(path, target)
+          else:
+            image_io.write_rgb(target, image_io.read_rgb(path))
+      frames[seq], with_depth[seq] = sorted(images), sorted(set(images) & set(depths))
+      report.sequences += 1
+      report.frames += len(images)
+    bar.update(len(sequences))
+    bar.close()
+    tests = set(frames) if test_sequences is None else set(test_sequences)
+    lines = {"train": [], "val": [], "test": []}
+    for seq in sorted(frames):
+      if seq in tests:
+        lines["test"] += [(seq, n, "l") for n in with_depth[seq]]
+      if seq not in tests or test_sequences is None:
+        lines["train"] += [(seq, n, "l") for n in splits.frames_with_neighbours(frames[seq], (-1, 1))]
+    for name, rows in lines.items():
+      if rows:
+        splits.write_split(splits.split_path(out, name), rows)
+        report.split_lines[name] = len(rows)
+    return report

@@ -8,25 +8,16 @@ box. The intrinsics describe the frames as written: K follows the crop exactly (
 import math
 import os
 
-import cv2
 import numpy as np
 
 from delightmono_jax.data import fov_mask, image_io, intrinsics
 from delightmono_jax.data import video as video_lib
 from delightmono_jax.data.folder import IMAGE_EXTENSIONS
-from delightmono_jax.data.prepare import Report, bad_item
+from delightmono_jax.data.prepare import Report, bad_item, check_out
 from delightmono_jax.progress import Progress
 
 ASSUMED_WARNING = ("the intrinsics are assumed, not calibrated: depth and pose are only relative (no metric scale, "
                    "and shapes and angles carry the error of the assumed focal length)")
-
-
-def _check_out(out: str, overwrite: bool) -> None:
-  """A non-empty ``out`` is refused unless ``overwrite``."""
-  entries = sorted(os.listdir(out)) if os.path.isdir(out) else []
-  if entries and not overwrite:
-    raise FileExistsError(f"--out {out!r} is not empty ({len(entries)} entries, e.g. {entries[0]!r}); choose an empty "
-                          "folder, or pass --overwrite to replace its frames")
 
 
 def _clear_out(out: str) -> None:
@@ -96,7 +87,7 @@ def prepare_video(video: str, out: str, intrinsics_file: str | None = None, fov_
   if every < 1:
     raise ValueError(f"--every must be >= 1, got {every}")
   source = camera_source(intrinsics_file, fov_deg, focal_px)
-  _check_out(out, overwrite)
+  check_out(out, overwrite, "--overwrite to replace its frames")
   if intrinsics_file is not None:
     image_io.read_intrinsics_json(intrinsics_file)      # a bad file fails before the video is read
   frame_hw = video_lib.probe(video).frame_hw
@@ -136,7 +127,7 @@ def _write_frames(video, out, every, box, report, skip_bad):
   bar = Progress("prepare", video_lib.probe(video).count, "frames")
   for index, frame in video_lib.frames(video, on_unreadable=unreadable):
     if index % every == 0:
-      cv2.imwrite(os.path.join(out, f"{report.frames:06d}.png"), frame[y0:y1, x0:x1])
+      image_io.write_image(os.path.join(out, f"{report.frames:06d}.png"), frame[y0:y1, x0:x1])
       report.frames += 1
     bar.update(index + 1, f"{report.frames} written")
   bar.close()

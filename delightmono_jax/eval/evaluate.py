@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from delightmono_jax.data import build_dataset, pipeline
+from delightmono_jax.data import build_dataset, image_io, pipeline
 from delightmono_jax.eval import decomposition, depth_eval, export, inference, protocols, stratified, trajectories
 from delightmono_jax.progress import Progress
 
@@ -128,9 +128,9 @@ def read_predictions(path: str) -> tuple[list[np.ndarray], list[str]]:
     if not files:
       raise ValueError(f"--pred-disps {path!r}: the folder holds no .npy file")
     names = [os.path.join(path, name) for name in files]
-    arrays = [np.load(name) for name in names]
+    arrays = [image_io.read_npy(name, "--pred-disps prediction") for name in names]
   elif path.endswith(".npy"):
-    stacked = np.load(path)
+    stacked = image_io.read_npy(path, "--pred-disps")
     if stacked.ndim not in (3, 4):
       raise ValueError(f"--pred-disps {path!r}: shape {stacked.shape}, expected [N, h, w] or [N, h, w, 1]")
     names, arrays = [f"{path}[{i}]" for i in range(len(stacked))], list(stacked)

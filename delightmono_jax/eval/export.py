@@ -121,12 +121,6 @@ def to_bgr8(image) -> np.ndarray:
   return out[..., ::-1] if out.ndim == 3 else out
 
 
-def write_image(path, image) -> None:
-  """cv2.imwrite that raises instead of returning False."""
-  if not cv2.imwrite(str(path), image):
-    raise ValueError(f"could not write image {path}")
-
-
 def _atomic_write_text(path, text: str) -> None:
   """Through a temporary sibling renamed over ``path``, created with the umask's permissions like any output
   (``tempfile.mkstemp`` would leave it readable by its owner only)."""

@@ -101,11 +101,12 @@ def _field_of_view(mask: str, input_path: str, source: FrameSource) -> tuple[np.
     return np.ones(source.frame_hw, bool), "none (the whole frame)"
   if mask != "auto":
     return fov_mask.read(mask, source.frame_hw), f"mask file {mask}"
-  return frames_fov_mask(input_path, source.files)
+  return frames_fov_mask(input_path, source.files, source.skip_bad)
 
 
 def plan(input_path: str, *, outputs=("depth",), mask: str = "auto", scale: str = "none",
-         gt_depth: str | None = None, intrinsics_file: str | None = None, batch_size: int = 8) -> Plan:
+         gt_depth: str | None = None, intrinsics_file: str | None = None, batch_size: int = 8,
+         skip_bad: bool = False) -> Plan:
   """Every check that needs no model.
 
   Args:
@@ -116,6 +117,7 @@ def plan(input_path: str, *, outputs=("depth",), mask: str = "auto", scale: str 
     scale: depth units: "none" (the model's own), "median-gt" (per frame median(gt)/median(pred), needs
       ``gt_depth``: a folder of NAME.npy, float depth with 0 invalid, or NAME.png, uint16 / 256), "fixed=F".
     intrinsics_file: intrinsics.json (default INPUT/intrinsics.json, or beside the video).
+    skip_bad: leave out the frames that cannot be read (listed in predict.json) instead of failing on the first.
   """
   outputs = check_outputs(outputs)
   mode, factor = parse_scale(scale, gt_depth)
@@ -123,7 +125,9 @@ def plan(input_path: str, *, outputs=("depth",), mask: str = "auto", scale: str 
     raise ValueError("scale median-gt scales the depth: add depth to the outputs")
   if batch_size < 1:
     raise ValueError(f"batch size {batch_size}: expected >= 1")
-  source = FrameSource(input_path)
+  source = FrameSource(input_path, skip_bad)
+  if mode == "median-gt":
+    _check_gt_depth(gt_depth, source)
   k_info = None
   path = _intrinsics_path(input_path, intrinsics_file)
   if "ply" in outputs or path.is_file():
@@ -136,6 +140,17 @@ def plan(input_path: str, *, outputs=("depth",), mask: str = "auto", scale: str 
                        f"file {str(path)!r} was measured at {k_info[1][0]}x{k_info[1][1]} (another aspect ratio)")
   fov, origin = _field_of_view(mask, input_path, source)
   return Plan(source, outputs, mode, factor, gt_depth, k_info, fov, origin, batch_size)
+
+
+def _check_gt_depth(gt_depth: str, source: FrameSource) -> None:
+  """Every frame's ground truth NAME.npy or NAME.png must exist before the model is loaded."""
+  folder = pathlib.Path(gt_depth)
+  if not folder.is_dir():
+    raise FileNotFoundError(f"gt_depth {gt_depth!r} is not a folder (expected NAME.npy or NAME.png per frame)")
+  missing = [n for n in source.names if not any((folder / f"{n}{ext}").is_file() for ext in (".npy", ".png"))]
+  if missing:
+    raise FileNotFoundError(f"gt_depth {gt_depth!r}: no {missing[0]}.npy or {missing[0]}.png, the ground truth of "
+                            f"frame {missing[0]} ({len(missing)} of the input's {source.count} frames have none)")
 
 
 class Writer:
@@ -177,18 +192,18 @@ class Writer:
         depth = np.where(self.mask, np.float32(ratio) / self._at_output(outputs["disp"][i])[..., 0], np.nan)
         depth = depth.astype(np.float32)
         np.save(self.out / "depth" / f"{name}.npy", depth)
-        export.write_image(self.out / "depth_png" / f"{name}.png", image_io.depth_to_png(depth))
+        image_io.write_image(self.out / "depth_png" / f"{name}.png", image_io.depth_to_png(depth))
         panels.append(export.colorize_depth(depth))
-        export.write_image(self.out / "depth_color" / f"{name}.png", panels[-1])
+        image_io.write_image(self.out / "depth_color" / f"{name}.png", panels[-1])
         if "ply" in self.plan.outputs:
           export.write_ply(self.out / "ply" / f"{name}.ply", export.depth_to_points(depth, self.K), frame)
       for output, key in (("reflectance", "reflectance"), ("illumination", "light")):
         if output in self.plan.outputs:
           image = export.to_bgr8(np.where(self.mask[..., None], self._at_output(outputs[key][i]), 0.0))
-          export.write_image(self.out / output / f"{name}.png", image)
+          image_io.write_image(self.out / output / f"{name}.png", image)
           panels.append(image if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR))
       picture = export.montage(panels)
-      export.write_image(self.out / "montage" / f"{name}.png", picture)
+      image_io.write_image(self.out / "montage" / f"{name}.png", picture)
       if self.video_out:
         self._video_frame(picture, fps)
 
@@ -239,8 +254,9 @@ def predict(cfg, predictor: inference.InferenceFn, plan: Plan, out: str, *, mode
         f"({plan.mask_origin}): {fov_mask.describe(plan.mask)}")
   out, partial = _prepare_out(out)
   fps = fps or source.fps
-  batches = queue.Queue(maxsize=3)
-  reader = threading.Thread(target=read_batches, args=(source, plan.batch_size, *model_hw, batches), daemon=True)
+  batches, stop = queue.Queue(maxsize=3), threading.Event()
+  reader = threading.Thread(target=read_batches, args=(source, plan.batch_size, *model_hw, batches, stop),
+                            name="predict-reader", daemon=True)
   writer = None
   progress = Progress("predict", source.count)
   pending, written = [], 0
@@ -265,10 +281,13 @@ def predict(cfg, predictor: inference.InferenceFn, plan: Plan, out: str, *, mode
     progress.close()
     if not written:
       raise ValueError(f"input {source.path!r}: no frame could be decoded")
+    if source.skipped:
+      log(f"predict: skipped {len(source.skipped)} frame(s) that cannot be read (listed in predict.json), the "
+          f"first: {source.skipped[0]}")
     metadata = {
         "checkpoint": checkpoint, "input": source.path, "num_frames": written, "config": cfg.name,
         "outputs": list(plan.outputs), "resolution": list(out_hw), "model_resolution": list(model_hw),
-        "input_resolution": list(source.frame_hw),
+        "input_resolution": list(source.frame_hw), "skipped_frames": source.skipped,
         "upsampling": None if out_hw == model_hw else "bilinear (cv2.INTER_LINEAR, half-pixel centres), disparity "
                                                       "upsampled then inverted",
         "field_of_view": {"source": plan.mask_origin, "coverage": float(plan.mask.mean()),
@@ -290,4 +309,8 @@ def predict(cfg, predictor: inference.InferenceFn, plan: Plan, out: str, *, mode
       writer.close()
     shutil.rmtree(partial, ignore_errors=True)
     raise
+  finally:  # a reader still inside the decoder at interpreter exit aborts the process (OpenCV)
+    stop.set()
+    if reader.is_alive():
+      reader.join()
   return metadata

@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--video-out", action="store_true", help="also write montage.mp4")
   parser.add_argument("--batch-size", type=int, default=8)
   parser.add_argument("--fps", type=float, default=0.0, help="fps of the mp4 (default: the input video's, or 10)")
+  parser.add_argument("--skip-bad", action="store_true",
+                      help="leave out the frames that cannot be read (listed in predict.json) instead of failing")
 
 
 def parse_outputs(text: str) -> tuple[str, ...]:
@@ -41,7 +43,8 @@ def parse_outputs(text: str) -> tuple[str, ...]:
 
 def make_plan(args) -> predict_lib.Plan:
   return predict_lib.plan(args.input, outputs=parse_outputs(args.outputs), mask=args.mask, scale=args.scale,
-                          gt_depth=args.gt_depth, intrinsics_file=args.intrinsics, batch_size=args.batch_size)
+                          gt_depth=args.gt_depth, intrinsics_file=args.intrinsics, batch_size=args.batch_size,
+                          skip_bad=args.skip_bad)
 
 
 def predict(args, cfg, predictor: inference.InferenceFn, plan: predict_lib.Plan | None = None) -> int:
@@ -49,7 +52,8 @@ def predict(args, cfg, predictor: inference.InferenceFn, plan: predict_lib.Plan 
   than ``--outputs`` asks for) and ``make_plan``'s plan if it was made already."""
   metadata = predict_lib.predict(cfg, predictor, plan or make_plan(args), args.out, model_res=args.model_res,
                                  video_out=args.video_out, fps=args.fps, checkpoint=args.checkpoint)
-  print(f"wrote {metadata['num_frames']} frames to {args.out}")
+  skipped = f" ({len(metadata['skipped_frames'])} skipped: cannot be read)" if metadata["skipped_frames"] else ""
+  print(f"wrote {metadata['num_frames']} frames to {args.out}{skipped}")
   return 0
 
 

@@ -52,22 +52,3 @@ def depth_errors(gt, pred, min_depth: float = 1e-3, max_depth: float = 150.0, me
       "a3": float(np.mean(thresh < 1.25**3)),
       "ratio": ratio,
   }
-
-
-def mean_depth_errors(gts, preds, min_depth: float = 1e-3, max_depth: float = 150.0,
-                      median_scaling: bool = True) -> dict:
-  """Averages :func:`depth_errors` over frames and records the protocol it used.
-
-  Returns ``{"metrics": {name: mean}, "num_frames": n, "protocol": "..."}``.
-  """
-  per_frame = [depth_errors(g, p, min_depth, max_depth, median_scaling) for g, p in zip(gts, preds, strict=True)]
-  if not per_frame:
-    raise ValueError("no frames to evaluate")
-  protocol = (f"valid {min_depth} < gt < {max_depth}; "
-              f"{'per-frame median scaling' if median_scaling else 'no scaling'}; clip after scaling; "
-              f"mean over frames")
-  return {
-      "metrics": {name: float(np.mean([f[name] for f in per_frame])) for name in METRIC_NAMES},
-      "num_frames": len(per_frame),
-      "protocol": protocol,
-  }

@@ -26,7 +26,7 @@ MANIFEST = "sha256_manifest.json"
 
 
 class CheckpointMismatchError(UserError):
-  """The checkpoint was written by a different model config."""
+  """The checkpoint was written by a different model config, or holds another train state than this config builds."""
 
 
 def _sha256(path: pathlib.Path) -> str:
@@ -120,7 +120,8 @@ class Checkpoints:
 
   def restore(self, abstract_state, cfg, log=print):
     """The newest intact checkpoint -> (state, meta); damaged newer ones are moved aside to ``damaged-<step>``
-    and ``log`` says so. Raises CheckpointMismatchError for another model config, UserError when none is intact."""
+    and ``log`` says so. Raises CheckpointMismatchError for another model config or train state (moving nothing),
+    UserError when none is intact."""
     damaged = []
     for info in reversed(self._checkpointer.checkpoints):
       step, where = int(info.step), self.directory / str(info.step)
@@ -132,6 +133,12 @@ class Checkpoints:
           problem = f"{where} cannot be read ({first_line(error)})"
       if problem is None:
         check_fingerprint(meta, cfg, where)
+        try:
+          saved = self._checkpointer.checkpointables_metadata(step).metadata["state"]
+        except Exception as error:
+          problem = f"{where} cannot be read ({first_line(error)})"
+      if problem is None:
+        check_structure(saved, abstract_state, where)
         try:
           state = self._checkpointer.load_checkpointables(step, {"state": abstract_state})["state"]
           problem = _nonfinite_problem(state, where)
@@ -167,6 +174,33 @@ def check_fingerprint(meta: dict, cfg, where) -> None:
         f"checkpoint {where} was written by a different model config (fingerprint {saved}, this config "
         f"{config_lib.model_fingerprint(cfg)}); its model section: {saved_model}; this config's: "
         f"{config_lib.to_dict(cfg)['model']}. Use the config it was trained with, or a new --workdir.")
+
+
+def _leaf_shapes(tree) -> dict:
+  """``{"params/depth/...": shape}`` of a train state or of its saved metadata (the two spell paths alike)."""
+  def name(key):
+    return str(getattr(key, "key", getattr(key, "name", getattr(key, "idx", key))))
+  return {"/".join(map(name, path)): tuple(getattr(leaf, "shape", ()))
+          for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]}
+
+
+def check_structure(saved_metadata, abstract_state, where) -> None:
+  """Refuses, leaving the checkpoint where it is, a saved train state whose arrays differ in name or shape from
+  the one this config builds: a resume with settings that change which groups train or how (its optimiser state)."""
+  saved, wanted = _leaf_shapes(saved_metadata), _leaf_shapes(abstract_state)
+  if saved == wanted:
+    return
+  differ = [f"{k} {saved[k]} saved, {wanted[k]} here" for k in sorted(saved.keys() & wanted.keys())
+            if saved[k] != wanted[k]]
+  only_saved, only_here = sorted(saved.keys() - wanted.keys()), sorted(wanted.keys() - saved.keys())
+  parts = [f"{len(only_saved)} arrays only in the checkpoint (first: {only_saved[0]})" if only_saved else "",
+           f"{len(only_here)} only in this config's state (first: {only_here[0]})" if only_here else "",
+           f"{len(differ)} of another shape (first: {differ[0]})" if differ else ""]
+  raise CheckpointMismatchError(
+      f"checkpoint {where} holds another train state than this config builds: {'; '.join(p for p in parts if p)}. "
+      "A setting that decides which networks train or how their optimiser works (loss.use_*, train.pose_source, "
+      "optim.*) differs from the run's: resume with the settings it was trained with, or use a new --workdir. "
+      "The checkpoint is untouched.")
 
 
 def _step_dir(path: pathlib.Path) -> tuple[pathlib.Path, int]:
@@ -207,16 +241,18 @@ def _check_workdir_config(path: pathlib.Path, meta: dict, where) -> None:
 
 
 def restore_for_inference(path):
-  """-> (cfg, variables ``{group: {'params', 'batch_stats'?}}``) from a training workdir (its latest checkpoint) or
-  one checkpoint step directory; the arrays lie on the default device. ``cfg`` is the config the checkpoint was
-  written with; a workdir whose config.json has another model raises CheckpointMismatchError."""
+  """-> (cfg, variables ``{group: {'params', 'batch_stats'?}}``) from a training workdir (its latest checkpoint,
+  refused if damaged) or one checkpoint step directory; the arrays lie on the default device. ``cfg`` is the config
+  the checkpoint was written with; a workdir whose config.json has another model raises CheckpointMismatchError."""
   root, step = _step_dir(path)
   context = ocp.v1.Context()
   context.pytree.loading.partial_load = True
   where = root / str(step)
   problem = manifest_problem(where)
   if problem:
-    raise UserError(f"checkpoint {where} is damaged: {problem}")
+    older = sorted((int(p.name) for p in root.iterdir() if p.name.isdigit() and int(p.name) < step), reverse=True)
+    hint = f"; pass an older step directory ({', '.join(str(root / str(s)) for s in older[:3])})" if older else ""
+    raise UserError(f"checkpoint {where} is damaged: {problem}{hint}")
   checkpointer = ocp.v1.training.Checkpointer(root, context=context)
   try:
     try:

@@ -20,12 +20,12 @@ from delightmono_jax.train.optimizer import fixed_leaves, learning_rate_schedule
 from delightmono_jax.train.state import create_train_state, merge_variables
 from delightmono_jax.train.step import make_train_step, model_outputs
 
-TRAIN_KEYS = ("images", "images_aug", "K", "fov_mask")
+STEP_KEYS = ("images", "images_aug", "K", "fov_mask")
 
 
 def train_keys(cfg) -> tuple[str, ...]:
   """The batch keys the step reads: the frames, K, the field of view, and the poses when training on them."""
-  return TRAIN_KEYS + (("pose_gt",) if cfg.train.pose_source == "ground_truth" else ())
+  return STEP_KEYS + (("pose_gt",) if cfg.train.pose_source == "ground_truth" else ())
 
 
 def idle_groups(cfg) -> tuple[str, ...]:

@@ -11,7 +11,7 @@ from delightmono_jax.errors import UserError
 # Settings a resume must keep (the model's are checked by its fingerprint): the losses, the optimiser, the data and
 # the batches; the step budget, logging, checkpointing and data-loading speed may change.
 _FREE_DATA = ("num_workers", "prefetch")
-_GUARDED_TRAIN = ("batch_size", "seed")
+_GUARDED_TRAIN = ("batch_size", "seed", "pose_source", "ground_truth_pose_scale")
 
 
 def check_start(workdir: pathlib.Path, resume: bool) -> None:
