@@ -11,7 +11,8 @@ model's resolution). Writes, per frame NAME, under OUT:
   ply/NAME.ply           with output ply: the point cloud from depth and K (binary; colours from the frame)
   montage/NAME.png       the input | colour depth | R | L (those computed), side by side (export.montage)
   montage.mp4            with ``video_out``: the montages as a video
-  predict.json           what was run (checkpoint, outputs, resolutions, field of view, scale, K), then COMPLETE.
+  predict.json           what was run (checkpoint, outputs, resolutions, field of view, scale, K, the frames
+                         skipped as unreadable with ``skip_bad``), then COMPLETE.
 ``outputs`` says what is computed: depth alone runs the depth net only. The field of view (``mask``): by default
 the ``mask.png`` of a prepared folder (or beside a video), else estimated from the frames (``fov_mask``).
 :func:`plan` makes every check that needs no model; :func:`predict` runs one. Everything is written into a
