@@ -393,7 +393,7 @@ def test_a_pth_with_pickled_code_is_refused_and_never_run(capsys, tmp_path):
   torch.save({"conv1.weight": torch.zeros(1), "evil": Payload()}, tmp_path / "evil.pth")
   assert not marker.exists()
   refused(capsys, ["import-weights", "--encoder", tmp_path / "evil.pth", "--out", tmp_path / "out"],
-          r"evil\.pth' holds pickled objects other than tensors")
+          r"evil\.pth' is not a plain torch state dict: it is damaged, or holds pickled objects other than tensors")
   assert not marker.exists() and not (tmp_path / "out").exists()
 
 

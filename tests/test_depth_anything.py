@@ -1,6 +1,7 @@
 """Depth Anything in Flax against ``transformers``' ``DepthAnythingForDepthEstimation`` (random weights, two input
 sizes, one of which interpolates the position embeddings), the three checkpoint namings, and torch's resizes."""
 import dataclasses
+import re
 
 import delightmono_jax  # noqa: F401
 import jax
@@ -169,3 +170,9 @@ def test_a_file_that_does_not_fit_names_what_is_wrong(hf_model):
   assert "backbone.encoder.layer.0.mlp.fc1.weight got (7, 32) expected (128, 32)" in message
   with pytest.raises(ValueError, match="not a Depth Anything state dict"):
     da.detect_dialect({"encoder.conv1.weight": np.zeros(1)})
+  original = dict(da.to_depth_anything(params, "original"))
+  qkv = "pretrained.blocks.0.attn.qkv.weight"
+  for bad in (np.zeros((), np.float32), np.zeros((original[qkv].shape[0] + 1, original[qkv].shape[1]), np.float32)):
+    with pytest.raises(ValueError, match=rf"shape mismatch: {re.escape(qkv)} got {re.escape(str(bad.shape))} "
+                                         r"expected \(\d+, \d+\) \(a third of it\)"):
+      da.from_depth_anything({**original, qkv: bad}, params)

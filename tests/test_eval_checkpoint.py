@@ -239,6 +239,11 @@ def test_exported_model_runs_with_jax_and_numpy_alone_and_equals_predict(trained
   done = subprocess.run([sys.executable, str(out / "run.py"), "small.npy", "x.npy"], cwd=tmp_path,
                         capture_output=True, text=True, timeout=300)
   assert done.returncode == 2 and f"expected uint8 [N, {SIZE}, {SIZE}, 3]" in done.stderr
+  np.savez(tmp_path / "frames.npz", frames=frames)
+  for name, message in (("missing.npy", "No such file"), ("frames.npz", "an archive of arrays, expected one uint8")):
+    done = subprocess.run([sys.executable, str(out / "run.py"), name, "x.npy"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 2 and "run.py: error: " in done.stderr and message in done.stderr, done.stderr
   with pytest.raises(ValueError, match="--out .* already exists"):
     cli.main(["--debug", "export", "--checkpoint", str(workdir), "--out", str(out)])
   with pytest.raises(ValueError, match="expected some of"):

@@ -172,6 +172,34 @@ def test_torch_files_load_with_weights_only(tmp_path):
   assert set(loaded) == {"conv.weight", "n"} and loaded["conv.weight"].shape == (2, 3, 1, 1)
 
 
+@needs_torch
+def test_torch_files_that_are_not_a_flat_state_dict_are_named(tmp_path):
+  torch.save({1: torch.zeros(3)}, tmp_path / "ints.pth")
+  with pytest.raises(ValueError, match=r"ints.pth': key 1 is a int, expected the parameters' names \(str\)"):
+    weights.load_state_dict(tmp_path / "ints.pth")
+  torch.save({"state_dict": {"conv.weight": torch.ones(1)}, "epoch": 3}, tmp_path / "nested.pth")
+  with pytest.raises(ValueError, match=r"nested.pth' holds no tensor at its top level \(its keys: state_dict, epoch\); "
+                                       r"save the state dict itself"):
+    weights.load_state_dict(tmp_path / "nested.pth")
+  (tmp_path / "random.pth").write_bytes(np.random.default_rng(0).bytes(1000))
+  with pytest.raises(ValueError, match="random.pth' (is not a plain torch state dict|is not a readable torch file)"):
+    weights.load_state_dict(tmp_path / "random.pth")
+
+
+def test_a_staged_directory_appears_whole_or_not_at_all(tmp_path):
+  from delightmono_jax.weights.checkpoint import staged_directory
+  out = tmp_path / "export"
+  with pytest.raises(OSError, match="disk full"):
+    with staged_directory(out) as staging:
+      (staging / "encoder.pth").write_bytes(b"half")
+      raise OSError("disk full")
+  assert sorted(p.name for p in tmp_path.iterdir()) == []
+  with staged_directory(out) as staging:
+    (staging / "encoder.pth").write_bytes(b"whole")
+    assert not out.exists()
+  assert sorted(p.name for p in tmp_path.iterdir()) == ["export"] and (out / "encoder.pth").read_bytes() == b"whole"
+
+
 def _monodepth2_folder(folder, seed=0):
   """Random Monodepth2-named files (encoder.npz with its metadata, depth, pose_encoder, pose)."""
   folder.mkdir()

@@ -11,7 +11,7 @@ import sys
 
 from delightmono_jax.eval import jax_export
 from delightmono_jax.train.checkpoint import restore_for_inference
-from delightmono_jax.weights.checkpoint import check_new_directory
+from delightmono_jax.weights.checkpoint import check_new_directory, staged_directory
 from delightmono_jax.weights.files import save_torch_state_dict
 from delightmono_jax.weights.monodepth2 import depth_net_to_monodepth2, pose_net_to_monodepth2
 
@@ -38,12 +38,10 @@ def export_monodepth2(cfg, variables, out) -> list[pathlib.Path]:
   out = check_new_directory(out, "--out")
   files = {**depth_net_to_monodepth2(variables["depth"], cfg.data.height, cfg.data.width),
            **pose_net_to_monodepth2(variables["pose"])}
-  out.mkdir(parents=True)
-  paths = []
-  for stem, state_dict in files.items():
-    paths.append(out / f"{stem}.pth")
-    save_torch_state_dict(paths[-1], state_dict)
-  return paths
+  with staged_directory(out) as staging:
+    for stem, state_dict in files.items():
+      save_torch_state_dict(staging / f"{stem}.pth", state_dict)
+  return [out / f"{stem}.pth" for stem in files]
 
 
 def run(args) -> int:

@@ -56,10 +56,12 @@ def main(argv=None) -> int:
   parser.add_argument("--batch-size", type=int, default=8)
   args = parser.parse_args(argv)
   depth, metadata = load(pathlib.Path(__file__).resolve().parent)
-  frames = np.load(args.frames, allow_pickle=False)
   try:
+    frames = np.load(args.frames, allow_pickle=False)
+    if not isinstance(frames, np.ndarray):
+      raise ValueError(f"{args.frames}: an archive of arrays, expected one uint8 array in a .npy file")
     check_frames(frames, metadata, args.frames)
-  except ValueError as error:
+  except (OSError, ValueError) as error:
     parser.exit(2, f"run.py: error: {error}\n")
   np.save(args.depth, predict(depth, frames, max(1, args.batch_size)))
   print(f"wrote {args.depth}: depth of {len(frames)} frames", file=sys.stderr)

@@ -7,12 +7,12 @@ that runs them with jax and numpy alone (no delightmono_jax, no Flax).
   DIR/metadata.json   resolution, depth range, the config, the jax version that wrote it, the platforms
   DIR/run.py          ``python DIR/run.py frames.npy depth.npy`` (a copy of :mod:`.exported_run`)
 
-The program is the one ``predict`` and :class:`delightmono_jax.Model` run (``inference.inference_fn``). A
+The program is the one ``predict`` and :class:`delightmono_jax.Model` run (``inference.inference_fn``), without the
+frame enhancement of a ``data.enhance`` model, which the caller applies. A
 serialised program stays loadable by later jax versions within jax's export compatibility window (six months).
 """
 import json
 import pathlib
-import shutil
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +22,7 @@ from jax import export
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
 from delightmono_jax.eval import exported_run, inference
-from delightmono_jax.weights.checkpoint import check_new_directory
+from delightmono_jax.weights.checkpoint import check_new_directory, staged_directory
 
 PLATFORMS = ("cpu", "cuda", "tpu")
 
@@ -53,18 +53,15 @@ def export_depth(cfg, variables, out, platforms=PLATFORMS, source: str = "") -> 
   exported = export.export(jax.jit(depth), platforms=tuple(platforms))(
       [jax.ShapeDtypeStruct(w.shape, w.dtype) for w in weights],
       jax.ShapeDtypeStruct((batch, height, width, 3), jnp.uint8))
-  staging = out.with_name(out.name + ".partial")
-  shutil.rmtree(staging, ignore_errors=True)
-  staging.mkdir(parents=True)
-  (staging / exported_run.PROGRAM).write_bytes(exported.serialize())
-  np.savez(staging / exported_run.WEIGHTS, **{exported_run.weight_name(i): w for i, w in enumerate(weights)})
   min_depth = cfg.model.min_depth
   metadata = {"height": height, "width": width, "input": f"uint8 [n, {height}, {width}, 3] RGB",
               "output": f"float32 depth [n, {height}, {width}], in [{min_depth}, {cfg.model.max_depth}] model units",
               "min_depth": min_depth, "max_depth": cfg.model.max_depth, "platforms": list(platforms),
               "jax_version": jax.__version__, "num_weights": len(weights), "source": source,
               "config": config_lib.to_dict(cfg)}
-  (staging / exported_run.METADATA).write_text(json.dumps(metadata, indent=2) + "\n")
-  shutil.copyfile(exported_run.__file__, staging / "run.py")
-  staging.rename(out)   # the folder appears whole or not at all
+  with staged_directory(out) as staging:
+    (staging / exported_run.PROGRAM).write_bytes(exported.serialize())
+    np.savez(staging / exported_run.WEIGHTS, **{exported_run.weight_name(i): w for i, w in enumerate(weights)})
+    (staging / exported_run.METADATA).write_text(json.dumps(metadata, indent=2) + "\n")
+    (staging / "run.py").write_bytes(pathlib.Path(exported_run.__file__).read_bytes())
   return out

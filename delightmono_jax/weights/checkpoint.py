@@ -1,5 +1,7 @@
 """Orbax checkpoints of (possibly partial) dicts of variable groups, e.g. ``{'depth': ..., 'pose': ...}``."""
+import contextlib
 import pathlib
+import shutil
 
 import jax
 import numpy as np
@@ -15,6 +17,21 @@ def check_new_directory(directory, what: str = "checkpoint directory") -> pathli
   if path.exists():
     raise ValueError(f"{what} {str(path)!r} already exists; give a new path")
   return path
+
+
+@contextlib.contextmanager
+def staged_directory(path: pathlib.Path):
+  """Yields the sibling ``PATH.partial`` to write into, renamed to ``path`` when the block ends and removed when it
+  fails: the folder appears whole or not at all."""
+  staging = path.with_name(path.name + ".partial")
+  shutil.rmtree(staging, ignore_errors=True)
+  staging.mkdir(parents=True)
+  try:
+    yield staging
+  except BaseException:
+    shutil.rmtree(staging, ignore_errors=True)
+    raise
+  staging.rename(path)
 
 
 def save_variables(directory, groups: dict) -> None:

@@ -150,8 +150,8 @@ def from_depth_anything(state_dict: Mapping[str, np.ndarray], params: Mapping, w
     shape = tuple(np.shape(flat[path]))
     want = tuple(shape[i] for i in TO_TORCH[len(shape)]) if _is_kernel(path) else shape
     got = tuple(np.shape(state_dict[key]))
-    if qkv is not None:
-      got = (got[0] // 3,) + got[1:]
+    if qkv is not None:   # fused q, k, v: three equal thirds of the first axis
+      got = (got[0] // 3,) + got[1:] if got and got[0] % 3 == 0 else None
     if got != tuple(want):
       mismatched.append(f"{key} got {tuple(np.shape(state_dict[key]))} expected {tuple(want)}"
                         + (" (a third of it)" if qkv is not None else ""))

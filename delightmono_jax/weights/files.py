@@ -41,14 +41,23 @@ def _load_torch(file: pathlib.Path) -> dict[str, np.ndarray]:
   try:
     data = torch.load(file, map_location="cpu", weights_only=True)
   except pickle.UnpicklingError as e:  # weights_only refuses any pickled object that is not a tensor or a container
-    raise ValueError(f"weights file {str(file)!r} holds pickled objects other than tensors, which are never loaded "
-                     "(only plain state dicts are)") from e
+    raise ValueError(f"weights file {str(file)!r} is not a plain torch state dict: it is damaged, or holds pickled "
+                     "objects other than tensors, which are never loaded") from e
   except (RuntimeError, OSError, EOFError) as e:
     raise ValueError(f"weights file {str(file)!r} is not a readable torch file ({first_line(e)})") from e
   if not isinstance(data, dict):
     raise ValueError(f"weights file {str(file)!r}: got a {type(data).__name__}, expected a state dict")
-  return {k: v.detach().float().numpy() if v.is_floating_point() else v.numpy()
-          for k, v in data.items() if isinstance(v, torch.Tensor)}
+  bad = [k for k in data if not isinstance(k, str)]
+  if bad:
+    raise ValueError(f"weights file {str(file)!r}: key {bad[0]!r} is a {type(bad[0]).__name__}, expected the "
+                     "parameters' names (str)")
+  tensors = {k: v.detach().float().numpy() if v.is_floating_point() else v.numpy()
+             for k, v in data.items() if isinstance(v, torch.Tensor)}
+  if not tensors:
+    raise ValueError(f"weights file {str(file)!r} holds no tensor at its top level (its keys: "
+                     f"{', '.join(map(str, list(data)[:8])) or 'none'}); save the state dict itself, for example "
+                     "checkpoint['state_dict'] of a training checkpoint")
+  return tensors
 
 
 def find_weights_file(directory, stem: str) -> pathlib.Path:
