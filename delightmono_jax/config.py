@@ -346,8 +346,8 @@ def _rules() -> dict:
       "model.vit.lora_targets": (lambda v: len(v) > 0 and set(v) <= set(LORA_TARGETS),
                                  f"a non-empty subset of {LORA_TARGETS}"),
       "model.depth_layers": layers, "model.pose_layers": layers, "model.illumination_layers": layers,
-      "model.scales": (lambda v: len(v) > 0 and len(set(v)) == len(v) and 0 in v and all(0 <= s <= 4 for s in v),
-                       "distinct scales in 0..4, including 0"),
+      "model.scales": (lambda v: len(v) > 0 and v[0] == 0 and all(a < b for a, b in zip(v, v[1:])) and v[-1] <= 4,
+                       "ascending distinct scales in 0..4, starting at 0 (the finest)"),
       "model.pose_scale": (lambda v: v > 0, "> 0"),
       "model.min_depth": (lambda v: v > 0, "> 0"),
       "model.max_depth": (lambda v: v >= 0, "0 (the protocol's) or > model.min_depth"),
@@ -375,8 +375,8 @@ def _rules() -> dict:
       "data.dataset": _one_of(tuple(KINDS)),
       "data.synthetic_preset": _one_of(tuple(sorted(PRESETS))),
       "data.height": _multiple_of_32(), "data.width": _multiple_of_32(),
-      "data.frame_offsets": (lambda v: len(set(v)) == len(v) >= 2 and 0 in v,
-                             "distinct offsets including 0 (the target) and at least one source frame"),
+      "data.frame_offsets": (lambda v: len(set(v)) == len(v) >= 2 and v[0] == 0,
+                             "distinct offsets, 0 (the target) first, then at least one source frame"),
       "data.prefetch": _at_least(1),
       "data.protocol": _one_of(("", *protocols.PRESETS)),
       "data.enhance": _one_of(METHODS),
@@ -439,6 +439,9 @@ def validate(cfg: Config) -> None:
   if not problems and cfg.model.depth_backbone == "vit" and not vit_ok:
     problems.append(f"model.vit: heads={vit.heads} must divide dim={vit.dim} and feature_blocks={vit.feature_blocks} "
                     f"must lie in 0..{vit.blocks - 1}")
+  if not problems and cfg.model.depth_backbone == "vit" and max(cfg.model.scales) > 3:
+    problems.append(f"model.scales={cfg.model.scales!r} (expected scales in 0..3 for model.depth_backbone='vit': the "
+                    "DPT decoder has four)")
   if not problems and cfg.model.max_depth and cfg.model.max_depth <= cfg.model.min_depth:
     problems.append(f"model.max_depth={cfg.model.max_depth!r} (expected 0 or > model.min_depth="
                     f"{cfg.model.min_depth!r})")

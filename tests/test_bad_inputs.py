@@ -134,9 +134,12 @@ def largest_file(step_dir: pathlib.Path) -> pathlib.Path:
     ("data.height=100", r"data\.height=100 \(expected a positive multiple of 32"),
     ("data.dataset=kitti", r"data\.dataset='kitti' \(expected one of 'synthetic', 'scared'"),
     ("model.dtype=float16", r"model\.dtype='float16' \(expected one of 'float32', 'bfloat16'\)"),
-    ("model.scales=(1,2)", r"model\.scales=\(1, 2\) \(expected distinct scales in 0\.\.4, including 0\)"),
+    ("model.scales=(1,2)", r"model\.scales=\(1, 2\) \(expected ascending distinct scales in 0\.\.4, starting at 0"),
+    ("model.scales=(0,2,1)", r"model\.scales=\(0, 2, 1\) \(expected ascending"),   # "finest" would be scale 2
     ("optim.learning_rate=0", r"optim\.learning_rate=0\.0 \(expected > 0\)"),
     ("data.frame_offsets=(0,)", r"data\.frame_offsets=\(0,\) \(expected distinct offsets"),
+    ("data.frame_offsets=(-1,0,1)", r"data\.frame_offsets=\(-1, 0, 1\) \(expected distinct offsets, 0 \(the target\) "
+     "first"),   # frame -1 would be the target, scored against frame 0's ground truth
     ("loss.betta=1", r"LossConfig has no field 'betta'"),
     ("train.epochs=many", r"train\.epochs: expected int, got 'many'"),
 ])
@@ -144,6 +147,18 @@ def test_a_bad_config_value_fails_before_anything_runs(capsys, tmp_path, config_
   workdir = tmp_path / "w"
   refused(capsys, train_argv(config_file, synthetic, workdir, override), pattern)
   assert not workdir.exists()
+
+
+def test_an_sci_enhancement_without_its_weights_file_fails_before_any_data_is_read(capsys, tmp_path, config_file,
+                                                                                 synthetic, monkeypatch):
+  from delightmono_jax.train import data_setup
+  monkeypatch.setattr(data_setup, "resolve_data_path", lambda cfg: pytest.fail("the data was read"))
+  workdir = tmp_path / "w"
+  refused(capsys, train_argv(config_file, synthetic, workdir, "data.enhance=sci"),
+          r"data\.enhance='sci' needs data\.sci_weights")
+  monkeypatch.chdir(tmp_path)   # a relative path is named as the absolute one recorded in config.json
+  refused(capsys, train_argv(config_file, synthetic, workdir, "data.enhance=sci", "data.sci_weights=sci.npz"),
+          rf"enhancer file '{re.escape(str(tmp_path / 'sci.npz'))}' does not exist")
 
 
 def test_every_problem_of_a_config_is_named_at_once():
@@ -157,6 +172,9 @@ def test_every_problem_of_a_config_is_named_at_once():
     config.resolve(dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, ratio_lo=96.0)))
   with pytest.raises(UserError, match=r"model\.max_depth=0\.05 \(expected 0 or > model\.min_depth=0\.1\)"):
     config.resolve(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, max_depth=0.05)))
+  with pytest.raises(UserError, match=r"model\.scales=\(0, 4\) \(expected scales in 0\.\.3 for "
+                     r"model\.depth_backbone='vit'"):
+    config.resolve(dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, depth_backbone="vit", scales=(0, 4))))
 
 
 @pytest.mark.parametrize("text, pattern", [

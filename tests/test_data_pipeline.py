@@ -26,16 +26,17 @@ def test_batches_are_uint8_with_the_right_frames(dataset):
     assert trees.decode(images) == [(trees.frame_code(m), 0) for m in (n, n - 1, n + 1)]
 
 
-def test_resume_reproduces_the_same_batches(dataset):
-  it = pipeline.train_iterator(dataset, 3, seed=7, shard_by_process=False)
-  _take(it, 4)                                     # crosses an epoch (10 items, 3 per batch)
-  state = it.get_state()
-  expected = _take(it, 5)
-  resumed = pipeline.train_iterator(dataset, 3, seed=7, shard_by_process=False)
-  resumed.set_state(state)
-  for a, b in zip(expected, _take(resumed, 5)):
-    for key in pipeline.TRAIN_KEYS:
-      np.testing.assert_array_equal(a[key], b[key])
+def test_starting_at_a_batch_gives_the_batches_after_it_with_or_without_workers(dataset):
+  """A resume restarts the pipeline at the step's batch, possibly with another data.num_workers."""
+  expected = _take(pipeline.train_iterator(dataset, 3, seed=7, shard_by_process=False), 9)[4:]   # crosses an epoch
+  for workers in (0, 2):
+    resumed = pipeline.train_iterator(dataset, 3, seed=7, num_workers=workers, shard_by_process=False, start_batch=4)
+    try:
+      for a, b in zip(expected, _take(resumed, 5), strict=True):
+        for key in pipeline.TRAIN_KEYS:
+          np.testing.assert_array_equal(a[key], b[key], err_msg=f"{key}, {workers} workers")
+    finally:
+      resumed.close()
   other = _take(pipeline.train_iterator(dataset, 3, seed=8, shard_by_process=False), 1)[0]
   assert not np.array_equal(other["index"], _take(pipeline.train_iterator(dataset, 3, 7, 0, False), 1)[0]["index"])
 

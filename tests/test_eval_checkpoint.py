@@ -177,7 +177,7 @@ def test_a_workdir_of_another_model_config_is_refused_clearly(trained, tmp_path)
     cli.main(["--debug", "evaluate", "--checkpoint", str(edited), "--data", str(root), "--out", str(tmp_path / "r1")])
   # a checkpoint whose arrays do not fit the model its config describes
   mismatched = Checkpoints(tmp_path / "mismatched")
-  mismatched.save(result.state, other, 0, {})
+  mismatched.save(result.state, other, 0)
   mismatched.wait()
   mismatched.close()
   with pytest.raises(ValueError, match=r"reflectance.* has shape .*another model config"):

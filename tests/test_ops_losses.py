@@ -59,6 +59,26 @@ def test_min_reprojection_takes_the_minimum_and_automasks():
   np.testing.assert_allclose(np.asarray(grad)[0, :, 0], [[0, 0], [1, 0]])
 
 
+def test_masked_min_reprojection_takes_the_minimum_over_valid_candidates_and_needs_a_valid_warp():
+  # 4 pixels x 2 sources, [1, 4, 1, 2]; per pixel: the warped errors, their validity, the identity errors, theirs
+  warped = jnp.array([[[[0.1, 0.4]], [[0.3, 0.2]], [[0.5, 0.6]], [[0.3, 0.7]]]])
+  warped_valid = jnp.array([[[[0.0, 1.0]], [[1.0, 1.0]], [[0.0, 0.0]], [[1.0, 0.0]]]])
+  identity = jnp.array([[[[0.9, 0.9]], [[0.05, 0.8]], [[0.01, 0.01]], [[0.2, 0.25]]]])
+  identity_valid = jnp.array([[[[1.0, 1.0]], [[0.0, 1.0]], [[1.0, 1.0]], [[0.0, 1.0]]]])
+  error, valid = losses.masked_min_reprojection(warped, warped_valid, identity, identity_valid, None)
+  # pixel 0: the smallest warped error (0.1) is invalid, 0.4 wins; pixel 1: the invalid identity 0.05 does not win;
+  # pixel 2: no valid warp, so the pixel does not count, although its identity candidates are valid; pixel 3: the
+  # valid identity 0.25 beats the one valid warp (0.3), the invalid identity 0.2 does not
+  np.testing.assert_allclose(np.asarray(valid)[0, :, 0, 0], [1, 1, 0, 1])
+  np.testing.assert_allclose(np.asarray(error)[0, [0, 1, 3], 0, 0], [0.4, 0.2, 0.25], rtol=1e-6)
+  ones = jnp.ones_like(warped)
+  everything, all_valid = losses.masked_min_reprojection(warped, ones, identity, ones, None)
+  np.testing.assert_array_equal(np.asarray(everything), np.asarray(losses.min_reprojection(warped, identity, None)))
+  assert float(all_valid.min()) == 1.0
+  without_automask, _ = losses.masked_min_reprojection(warped, warped_valid, None, None, None)
+  np.testing.assert_allclose(np.asarray(without_automask)[0, [0, 1, 3], 0, 0], [0.4, 0.2, 0.3], rtol=1e-6)
+
+
 def test_smoothness_matches_numpy_and_is_zero_on_constant_disparity():
   rng = np.random.default_rng(3)
   disp = rng.uniform(size=(2, 6, 7, 1))

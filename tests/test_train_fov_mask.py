@@ -176,6 +176,15 @@ def test_saturated_pixels_leave_the_photometric_terms_only_when_asked():
     a, b = _terms(outputs, batch, cfg, degraded), _terms(outputs, brighter, cfg, degraded)
     for name in ("pe_image", "reconstruction"):
       assert (abs(a[name] - b[name]) > 1e-7) == changes, (name, switch)
+  # in each source frame too: its highlight, warped into the target, leaves the photometric term
+  for source in range(1, batch["images"].shape[1]):
+    dim, bright = ({**batch, "images": batch["images"].copy()} for _ in range(2))
+    dim["images"][:, source, 8:14, 10:18] = 0.99
+    bright["images"][:, source, 8:14, 10:18] = 1.0
+    for switch, changes in ((True, False), (False, True)):
+      cfg = _cfg(mask_saturated=switch, saturation_threshold=0.98)
+      a, b = _terms(outputs, dim, cfg, degraded), _terms(outputs, bright, cfg, degraded)
+      assert (abs(a["pe_image"] - b["pe_image"]) > 1e-7) == changes, (source, switch)
 
 
 def test_masked_percentile_ratio_and_shrinking():

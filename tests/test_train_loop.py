@@ -9,6 +9,7 @@ import signal
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -16,7 +17,8 @@ from delightmono_jax import config as config_lib
 from delightmono_jax.models import init_variables
 from delightmono_jax.data import pipeline
 from delightmono_jax.train import interrupt, loop, loss_terms
-from delightmono_jax.train.checkpoint import CheckpointMismatchError, restore_for_inference
+from delightmono_jax.train.checkpoint import CheckpointMismatchError, Checkpoints, restore_for_inference
+from delightmono_jax.train.state import TrainState
 from tests import data_trees
 from tests.tiny_networks import TinyReflectance, tiny_networks
 
@@ -54,10 +56,12 @@ def whole(dataset, tmp_path_factory):
   return loop.train(_cfg(6), tmp_path_factory.mktemp("whole"), dataset, networks=tiny_networks())
 
 
-def test_interrupted_and_resumed_run_ends_with_the_same_parameters(dataset, whole, tmp_path):
+def test_interrupted_and_resumed_run_ends_with_the_same_parameters_with_another_worker_count(dataset, whole, tmp_path):
   networks = tiny_networks()
   loop.train(_cfg(3), tmp_path / "split", dataset, networks=networks)
-  resumed = loop.train(_cfg(6), tmp_path / "split", dataset, resume=True, networks=networks)
+  cfg = _cfg(6)   # resumed with data worker processes, the first part without: the same batches
+  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, num_workers=2))
+  resumed = loop.train(cfg, tmp_path / "split", dataset, resume=True, networks=networks)
   assert int(resumed.state.step) == 6 and resumed.history[0]["step"] == 4
   _assert_same_params(whole, resumed)
   # the logged losses of steps 4..6 are the same too: the resumed run saw the same batches
@@ -139,7 +143,7 @@ class _WorkersGone:
       raise RuntimeError("Worker process was terminated unexpectedly with exit code 1")
     return next(self.inner)
 
-  def __getattr__(self, name):   # get_state, set_state, close
+  def __getattr__(self, name):   # close
     return getattr(self.inner, name)
 
 
@@ -230,13 +234,16 @@ def test_non_finite_loss_stops_naming_the_term_after_saving_the_last_good_state(
 
 def test_skip_mode_counts_the_skipped_steps_and_a_run_that_skipped_most_fails(dataset, tmp_path):
   networks = tiny_networks()._replace(reflectance=_NaNReflectance())
-  cfg = _cfg(3)
-  cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, skip_nonfinite=True))
-  with pytest.raises(loop.NonFiniteLossError, match="3 of 3 steps were skipped as non-finite"):
+  cfg = _cfg(6, validate=False)   # 4 steps per epoch, the rate halved each epoch
+  cfg = dataclasses.replace(cfg, optim=dataclasses.replace(cfg.optim, skip_nonfinite=True, decay_every_epochs=1,
+                                                           decay_factor=0.5))
+  with pytest.raises(loop.NonFiniteLossError, match="6 of 6 steps were skipped as non-finite"):
     loop.train(cfg, tmp_path / "w", dataset, networks=networks)
   rows = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
-  assert [r["skipped_steps"] for r in rows if "skipped_steps" in r] == [1, 2, 3]
-  assert (tmp_path / "w" / "checkpoints" / "3").is_dir()
+  assert [r["skipped_steps"] for r in rows if "skipped_steps" in r] == [1, 2, 3, 4, 5, 6]
+  # no update was applied, so the schedule has not advanced: the rate logged is still the first
+  assert [r["learning_rate"] for r in rows] == [pytest.approx(cfg.optim.learning_rate)] * 6
+  assert (tmp_path / "w" / "checkpoints" / "6").is_dir()
 
 
 def test_relative_workdir_trains_checkpoints_and_restores(dataset, tmp_path, monkeypatch):
@@ -284,3 +291,15 @@ def test_ground_truth_poses_need_a_dataset_that_has_them():
   with pytest.raises(ValueError, match="only the synthetic endoscope has ground-truth poses"):
     config_lib.validate(dataclasses.replace(_cfg(2), data=dataclasses.replace(_cfg(2).data, dataset="scared"),
                                             train=dataclasses.replace(_cfg(2).train, pose_source="ground_truth")))
+
+
+def test_retention_keeps_the_latest_checkpoints_and_the_one_with_the_lowest_validation_metric(tmp_path):
+  checkpoints = Checkpoints(tmp_path, keep=1)
+  cfg = config_lib.resolve(config_lib.Config())
+  for step, metric in ((1, 0.5), (2, 0.1), (3, 0.9), (4, None)):   # lower is better; step 4 not validated
+    state = TrainState(step=jnp.asarray(step, jnp.int32), params={"a": jnp.full(3, float(step))}, batch_stats={},
+                       opt_state=(), rng=jnp.zeros(2, jnp.uint32))
+    checkpoints.save(state, cfg, 0, best_metric=metric)
+    checkpoints.wait()
+  checkpoints.close()
+  assert _checkpoint_steps(tmp_path) == ["2", "4"]

@@ -45,6 +45,34 @@ def test_step_lowers_the_photometric_loss_and_updates_every_group():
     assert moved > 0, group
 
 
+def _random_gradients(params, count: int, scales=None) -> list:
+  """``count`` gradients like ``params``, normal, step k's multiplied by ``scales[k]``."""
+  leaves, treedef = jax.tree.flatten(params)
+  rng = np.random.default_rng(0)
+  scales = scales or [1.0] * count
+  return [jax.tree.unflatten(treedef, [jnp.asarray(scale * rng.normal(size=x.shape), x.dtype) for x in leaves])
+          for scale in scales]
+
+
+def _applied(tx, params, gradients, group=None):
+  """The updates of the last of ``gradients``, applied in order from ``tx``'s initial state (of ``group``'s params
+  alone when given)."""
+  opt_state = tx.init(params)
+  for grads in gradients:
+    updates, opt_state = tx.update(grads if group is None else grads[group], opt_state, params)
+  return updates
+
+
+def _assert_close_trees(a, b, rtol=1e-5):
+  for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+    np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=1e-12)
+
+
+def _relative_difference(a, b) -> float:
+  return max(float(np.abs(np.asarray(x) - y).max() / np.abs(np.asarray(y)).max())
+             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
 def test_optimiser_state_is_per_group_adam_with_the_configured_betas():
   cfg, _, variables = tiny_setup()
   tx, state = _state(cfg, variables)
@@ -55,17 +83,37 @@ def test_optimiser_state_is_per_group_adam_with_the_configured_betas():
   schedule = learning_rate_schedule(cfg.optim, steps_per_epoch=100)
   np.testing.assert_allclose([schedule(0), schedule(999), schedule(1000), schedule(2000)],
                              [1e-4, 1e-4, 3e-5, 9e-6], rtol=1e-6)
-  grads = jax.tree.map(jnp.ones_like, state.params)
-  updates, _ = tx.update(grads, state.opt_state, state.params)
-  expected, _ = optax.adam(1e-4, b1=0.9, b2=0.99).update(grads["pose"], optax.adam(1e-4).init(state.params["pose"]))
-  for a, b in zip(jax.tree.leaves(updates["pose"]), jax.tree.leaves(expected)):
-    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6)
+  # three updates of different gradients: the betas shape the moments (one update of a constant gradient is
+  # -lr sign(g) whatever they are)
+  params = state.params
+  gradients = _random_gradients(params, 3)
+  for b1, b2 in ((cfg.optim.b1, cfg.optim.b2), (0.5, 0.6)):
+    optim = dataclasses.replace(cfg.optim, b1=b1, b2=b2)
+    ours = _applied(make_optimizer(optim, GROUPS, steps_per_epoch=100), params, gradients)
+    for group in GROUPS:
+      _assert_close_trees(ours[group], _applied(optax.adam(1e-4, b1=b1, b2=b2), params[group], gradients, group))
+  default = _applied(optax.adam(1e-4), params["pose"], gradients, "pose")   # optax's betas, not the paper's
+  paper = _applied(tx, params, gradients)["pose"]
+  assert _relative_difference(paper, default) > 1e-3
+
+
+def test_gradient_clipping_is_by_each_group_s_global_norm():
+  cfg, _, variables = tiny_setup()
+  params = create_train_state(variables, make_optimizer(cfg.optim, GROUPS, 100), jax.random.PRNGKey(0)).params
+  gradients = _random_gradients(params, 2, scales=[100.0, 0.01])   # the first clipped, the second not
+  optim = dataclasses.replace(cfg.optim, grad_clip_norm=1.0)
+  ours = _applied(make_optimizer(optim, GROUPS, steps_per_epoch=100), params, gradients)
+  for group in GROUPS:
+    clipped = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(1e-4, b1=cfg.optim.b1, b2=cfg.optim.b2))
+    _assert_close_trees(ours[group], _applied(clipped, params[group], gradients, group))
+  unclipped = _applied(make_optimizer(cfg.optim, GROUPS, steps_per_epoch=100), params, gradients)
+  assert _relative_difference(ours["depth"], unclipped["depth"]) > 0.1   # and clipping changed it
 
 
 def test_non_finite_step_leaves_the_state_unchanged_and_names_the_term():
   cfg, networks, variables = tiny_setup()
   tx, state = _state(cfg, variables)
-  before = jax.tree.map(np.asarray, state.params)
+  before = jax.tree.map(np.asarray, (state.params, state.batch_stats, state.opt_state))
   batch = dict(random_batch())
   batch["K"] = batch["K"].copy()
   batch["K"][0, 0, 0] = np.nan   # a broken intrinsics row poisons the warps
@@ -73,9 +121,17 @@ def test_non_finite_step_leaves_the_state_unchanged_and_names_the_term():
   state, metrics = step(state, batch)
   assert not bool(metrics["finite"])
   assert not bool(metrics["finite/pe_image"]) and bool(metrics["finite/ratio"])
-  for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(before)):
+  # params, BatchNorm statistics and Adam moments alike: NaN moments would poison every later step
+  for a, b in zip(jax.tree.leaves((state.params, state.batch_stats, state.opt_state)), jax.tree.leaves(before),
+                  strict=True):
     np.testing.assert_array_equal(np.asarray(a), b)
   assert int(state.step) == 1
+  # the next good batch trains from there as from a fresh state at the same step (its random draws fold in the step)
+  fresh = _state(cfg, tiny_setup()[2])[1]   # the same initial variables, not donated yet
+  fresh, _ = step(fresh.replace(step=fresh.step + 1), random_batch())
+  good, _ = step(state, random_batch())
+  assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves((good.params, good.opt_state)))
+  _assert_close_trees(good.params, fresh.params, rtol=1e-4)
 
 
 def test_tiny_networks_follow_the_model_interface():

@@ -3,7 +3,8 @@
 Training: ``range(len) -> shard by JAX process -> seed -> shuffle -> random_map(load + augment) -> batch
 (drop remainder) -> repeat`` as a ``MapDataset``, then ``to_iter_dataset`` (reader threads) and optionally
 ``mp_prefetch`` (worker processes). Each epoch reshuffles and redraws augmentations (grain folds the epoch into
-the seeds), every draw is a function of (seed, epoch, position), so ``get_state``/``set_state`` resume exactly.
+the seeds), every draw is a function of (seed, epoch, position), so ``train_iterator(start_batch=n)`` resumes exactly
+after n batches, with or without worker processes.
 Batches hold uint8 ``images``/``images_aug`` [B, F, H, W, 3] (converted to float on the device), float32
 ``K`` [B, 3, 3], uint8 ``fov_mask`` [B, H, W, 1] and int64 ``index`` [B].
 """
@@ -92,11 +93,12 @@ def _leave_ctrl_c_to_the_main_process(worker_index: int, worker_count: int) -> N
 
 def train_iterator(dataset, batch_size: int, seed: int, num_workers: int = 0, shard_by_process: bool = True,
                    num_threads: int = 4, prefetch: int = 2, num_epochs=None, process_index=None,
-                   process_count=None):
-  """Iterator over training batches (see the module docstring); checkpoint it with ``get_state()`` /
-  ``set_state(state)``. ``num_workers`` > 0 adds that many worker processes (``mp_prefetch``), each with
-  ``num_threads`` reader threads; ``prefetch`` batches are buffered per worker."""
+                   process_count=None, start_batch: int = 0):
+  """Iterator over training batches (see the module docstring) from batch ``start_batch`` on, the same batches
+  whatever ``num_workers``: > 0 adds that many worker processes (``mp_prefetch``), each with ``num_threads``
+  reader threads; ``prefetch`` batches are buffered per worker."""
   ds = train_dataset(dataset, batch_size, seed, shard_by_process, num_epochs, process_index, process_count)
+  ds = ds[start_batch:] if start_batch else ds
   ids = ds.to_iter_dataset(grain.ReadOptions(num_threads=num_threads,
                                               prefetch_buffer_size=max(prefetch, num_threads, 1)))
   if num_workers > 0:

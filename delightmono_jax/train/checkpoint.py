@@ -1,4 +1,5 @@
-"""Checkpoints (orbax v1): the whole train state, the data iterator position, the epoch and the config, together.
+"""Checkpoints (orbax v1): the whole train state, the epoch and the config, together (the data position is the step:
+one batch per step, ``pipeline.train_iterator(start_batch=step)``).
 
 Each save is atomic (orbax writes a temporary directory and renames it on commit, so a crash while saving never
 touches the previous checkpoints). Once committed, the sha256 of every file of the step is written to its
@@ -98,12 +99,11 @@ class Checkpoints:
     latest = self._checkpointer.latest
     return None if latest is None else int(latest.step)
 
-  def save(self, state, cfg, epoch: int, data_state, best_metric: float | None = None, metric_name: str = "",
+  def save(self, state, cfg, epoch: int, best_metric: float | None = None, metric_name: str = "",
            skipped_steps: int = 0):
     """Saves ``state`` at ``state.step``, then its manifest; ``best_metric`` (lower is better) takes part in
     best-by-validation. A failed save raises UserError; the checkpoints saved before are untouched."""
-    meta = {"epoch": int(epoch), "data_iterator": json.dumps(data_state, default=_json_bytes),
-            "config": json.dumps(config_lib.to_dict(cfg)), "model_fingerprint": config_lib.model_fingerprint(cfg),
+    meta = {"epoch": int(epoch), "config": json.dumps(config_lib.to_dict(cfg)), "model_fingerprint": config_lib.model_fingerprint(cfg),
             "version": __version__, "metric_name": metric_name, "skipped_steps": int(skipped_steps)}
     metrics = None if best_metric is None else {"value": float(best_metric)}
     step = int(jax.device_get(state.step))
@@ -158,12 +158,6 @@ class Checkpoints:
 
   def close(self):
     self._checkpointer.close()
-
-
-def _json_bytes(value):
-  if isinstance(value, bytes):
-    return value.decode("latin-1")
-  raise TypeError(f"cannot store {type(value).__name__} in the checkpoint metadata")
 
 
 def check_fingerprint(meta: dict, cfg, where) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 
 from delightmono_jax import config as config_lib
 from delightmono_jax import models
-from delightmono_jax.data import pipeline
+from delightmono_jax.data import enhance, pipeline
 from delightmono_jax.errors import TrainingFailed
 from delightmono_jax.reuse import reused
 from delightmono_jax.train import data_setup, interrupt, loss_terms, run_dir, run_info, sharding
@@ -169,13 +169,16 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   """
   workdir = pathlib.Path(workdir).absolute()
   cfg = config_lib.resolve(cfg)
-  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, path=str(data_setup.data_location(cfg, data_path))))
+  sci_weights = str(pathlib.Path(cfg.data.sci_weights).expanduser().absolute()) if cfg.data.sci_weights else ""
+  cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, path=str(data_setup.data_location(cfg, data_path)),
+                                                          sci_weights=sci_weights))
   run_dir.check_start(workdir, resume)
   if resume:
     run_dir.check_resume_settings(workdir, cfg, allow_config_change, _say)
   mesh = sharding.make_mesh()
   sharding.check_batch_size(cfg.train.batch_size, mesh)
   run_dir.probe_writable(workdir)
+  enhance.from_config(cfg.data)   # a missing enhancer file fails here, before any data is rendered or loaded
 
   _say(f"loading the data: {cfg.data.dataset} at {cfg.data.path}")
   path = data_setup.resolve_data_path(cfg)
@@ -198,14 +201,11 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
                   out_shardings=rep)()
   run_dir.check_free_space(workdir, sum(x.nbytes for x in jax.tree.leaves(state)))
   checkpoints = Checkpoints(workdir, cfg.train.keep_checkpoints)
-  iterator = pipeline.train_iterator(train_ds, local_batch, cfg.train.seed, cfg.data.num_workers,
-                                     prefetch=cfg.data.prefetch)
   epoch, skipped = 0, 0
   if resume and checkpoints.latest_step is not None:
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rep), state)
     state, meta = checkpoints.restore(abstract, cfg, log=_say)
     epoch, skipped = int(meta["epoch"]), int(meta.get("skipped_steps", 0))
-    iterator.set_state(json.loads(meta["data_iterator"]))
   else:
     if resume:
       _say(f"--resume: {workdir} holds no checkpoint yet; starting at step 0")
@@ -229,6 +229,9 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
   history, validations = [], []
   window = MetricWindow()
   save_every = cfg.train.checkpoint_every or steps_per_epoch
+  # one batch per step, skipped steps included: the step is the data's position, whatever data.num_workers
+  iterator = pipeline.train_iterator(train_ds, local_batch, cfg.train.seed, cfg.data.num_workers,
+                                     prefetch=cfg.data.prefetch, start_batch=start)
   stop = interrupt.StopRequest().install()
   mid_step = False   # between drawing a batch and having the state it gives: no state to save that resumes exactly
 
@@ -247,7 +250,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         # the signal reached the data's worker processes too (a process group's SIGTERM) and the batch failed: none
         # was drawn, so the state and the iterator's position still agree
         if checkpoints.latest_step != step:
-          checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
+          checkpoints.save(state, cfg, epoch, skipped_steps=skipped)
         raise stopped(step) from None
       state, metrics = step_fn(state, sharding.shard_batch({k: batch[k] for k in train_keys(cfg)}, mesh))
       mid_step = False
@@ -262,7 +265,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
       if not finite:
         failed = _first_nonfinite(host)
         if not cfg.optim.skip_nonfinite:
-          checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
+          checkpoints.save(state, cfg, epoch, skipped_steps=skipped)
           checkpoints.wait()
           raise NonFiniteLossError(
               f"step {done}: non-finite {', '.join(failed)}; the state before this step was saved to "
@@ -271,7 +274,8 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         logger.message(f"step {done}: skipped, non-finite {', '.join(failed)} ({skipped} skipped so far)")
       if done % cfg.train.log_every == 0 or done == total_steps:
         values = window.means() or {k: float(v) for k, v in host.items() if not k.startswith("finite")}
-        values["learning_rate"] = float(schedule(step))
+        # a skipped step leaves the optimiser's schedule count too: the rate of the last update applied
+        values["learning_rate"] = float(schedule(max(step - skipped, 0)))
         values["skipped_steps"] = skipped
         history.append({"step": done, **values})
         logger.scalars(done, values)
@@ -286,10 +290,10 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         validations.append({"step": done, **result})
         logger.scalars(done, result)
         best = result.get("val/abs_rel", result["val/loss"])
-        checkpoints.save(state, cfg, epoch, iterator.get_state(), best_metric=best, skipped_steps=skipped,
+        checkpoints.save(state, cfg, epoch, best_metric=best, skipped_steps=skipped,
                          metric_name="val/abs_rel" if "val/abs_rel" in result else "val/loss")
       elif done % save_every == 0 or done == total_steps or stop.signum is not None:
-        checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
+        checkpoints.save(state, cfg, epoch, skipped_steps=skipped)
       if stop.signum is not None:
         raise stopped(done)
   except KeyboardInterrupt as stopped:
@@ -298,7 +302,7 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         logger.message(f"interrupted during a step: not saved; --resume continues from {checkpoints.directory}'s "
                        "newest checkpoint")
       else:
-        checkpoints.save(state, cfg, epoch, iterator.get_state(), skipped_steps=skipped)
+        checkpoints.save(state, cfg, epoch, skipped_steps=skipped)
         logger.message(f"interrupted: saved step {int(jax.device_get(state.step))}; continue with --resume")
     raise
   finally:
