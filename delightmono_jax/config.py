@@ -149,16 +149,16 @@ class TrainConfig:
   val_max_batches: int = 0            # 0: the whole val split
   init_weights: str = ""              # an `import-weights` checkpoint to start from (ImageNet / Monodepth2)
   evaluate_test: bool = True          # evaluate the test split when training ends
-  # "network": the pose net (the paper). "ground_truth": the dataset's poses (poses.npy; an oracle for studies on
-  # the synthetic endoscope, or a tracked scope): the pose net is then neither run nor trained.
+  # "network": the pose net (the paper). "ground_truth": the synthetic endoscope's poses (poses.npy; an oracle for
+  # studies, refused for other datasets): the pose net is then neither run nor trained.
   pose_source: str = "network"
   ground_truth_pose_scale: float = 0.01  # multiplies ground-truth translations into the depth net's units: the
                                          # sigmoid's 0.1-100 range then holds depths of 10-10000 mm
   # Rematerialisation (docs/networks.md, "Memory"): "none", or the jax.checkpoint policy for each residual block
-  # of the three encoders and each layer of the reflectance net, whose activations the backward pass then
-  # recomputes: "nothing_saveable" (all of them), "dots_saveable" (keeps the convolutions' outputs); and the
-  # reflectance net's backward as a pass of its own after the other groups'. Same parameters, same result; not part
-  # of the model, so a run may resume with another setting.
+  # of the ResNet encoders (transformer block of the ViT depth encoder) and each layer of the reflectance net, whose
+  # activations the backward pass then recomputes: "nothing_saveable" (all of them), "dots_saveable" (keeps the
+  # convolutions' outputs); and the reflectance net's backward as a pass of its own after the other groups'. Same
+  # parameters, same result; not part of the model, so a run may resume with another setting.
   remat: str = "none"
 
 

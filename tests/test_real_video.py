@@ -3,6 +3,7 @@ training steps at the tiny config's size, evaluate against a sparse ground truth
 frames at full resolution. The clip lives outside the repository and is never copied into it (its path is
 ``CLIP`` below); the test skips, saying why, when it is absent."""
 import json
+import os
 import pathlib
 
 import cv2
@@ -13,8 +14,10 @@ from delightmono_jax import cli
 from delightmono_jax.data import fov_mask
 from delightmono_jax.eval import export
 
-REAL = pathlib.Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
-CLIP = REAL / "laparoscopy_cholecystectomy.mp4"
+# a laparoscopy video of at least 40 frames (1280x720 with black borders, as the README's): DELIGHTMONO_REAL_CLIP, or
+# where the development workspace keeps one, beside the checkout
+CLIP = pathlib.Path(os.environ.get("DELIGHTMONO_REAL_CLIP") or pathlib.Path(__file__).resolve().parents[2] / "shared" /
+                    "data" / "real" / "laparoscopy_cholecystectomy.mp4")
 CONFIG = '''
 import dataclasses
 from delightmono_jax import config
@@ -29,7 +32,8 @@ def get_config():
 '''
 
 pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not CLIP.is_file(), reason=f"the real clip is not at {CLIP} (see {REAL}/README.md)")]
+              pytest.mark.skipif(not CLIP.is_file(),
+                                 reason=f"no real clip at {CLIP} (set DELIGHTMONO_REAL_CLIP to a video file)")]
 
 
 def test_the_real_clip_goes_through_prepare_train_evaluate_and_predict(tmp_path, monkeypatch, capsys):

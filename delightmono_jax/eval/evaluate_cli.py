@@ -4,9 +4,10 @@ protocol.
 Prints the protocol, the frame counts, the scale ratios and a table (the paper's column order, 95% CIs), a flat-wall
 reference, then the errors by illumination quartile (ground-truth illumination on synthetic data, image brightness
 otherwise) and, on synthetic data, the decomposition scores. ``--out PREFIX`` writes PREFIX.json (everything) and
-PREFIX.csv (one row per line of the table). With ground-truth poses (on by default where the split has them,
-``--pose`` / ``--no-pose``) it also scores the pose net on consecutive pairs (:mod:`.trajectories`): the legacy
-5-frame snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM trajectories under PREFIX_trajectories/.
+PREFIX.csv (the mean, the two CI bounds and one row per illumination quartile). With ground-truth poses (on by
+default where the split has them, ``--pose`` / ``--no-pose``) it also scores the pose net on consecutive pairs
+(:mod:`.trajectories`): the legacy 5-frame snippet ATE and the Sim(3)-aligned full-trajectory ATE/RPE, with TUM
+trajectories under PREFIX_trajectories/.
 ``--flip-tta`` scores Monodepth2's flip post-processing of the disparity (:mod:`delightmono_jax.ops.flip_tta`).
 A pixel outside the data's field of view never counts: the datasets give it a ground-truth depth of 0 (invalid).
 

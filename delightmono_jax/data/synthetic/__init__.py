@@ -2,14 +2,15 @@
 
 Public API:
   render_dataset(out_dir, preset="laparoscopy", seed=0, overwrite=False, progress=None, reuse=True,
-                 **overrides) -> Path
+                 split_margin=1, **overrides) -> Path
   render_frame(scene, pose, height, width, rng=None, spot_model="power") -> dict of numpy maps
   sample_sequence(preset, seed, index) -> (Scene, poses [N, 4, 4]);  get_preset(name, **overrides);  PRESETS
 
 On disk (``DIR``):
   manifest.json                      preset, seed, request, version, every parameter, per-sequence scene
                                      parameters, brightness quartiles, sha256 of every file
-  splits/{train,val,test}_files.txt  "seq_000<TAB>17<TAB>l" for frames with both neighbours, split by sequence
+  splits/{train,val,test}_files.txt  "seq_000<TAB>17<TAB>l" for frames with split_margin neighbours each side,
+                                     split by sequence
   seq_000/intrinsics.json            fx, fy, cx, cy normalised (row 0 / W, row 1 / H), width, height, "pinhole"
   seq_000/rgb/000017.png             uint8 RGB (BGR on disk, cv2)
   seq_000/depth/000017.npy           float32 z-depth, mm, 0 = invalid
