@@ -241,6 +241,7 @@ def test_skip_mode_counts_the_skipped_steps_and_a_run_that_skipped_most_fails(da
     loop.train(cfg, tmp_path / "w", dataset, networks=networks)
   rows = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
   assert [r["skipped_steps"] for r in rows if "skipped_steps" in r] == [1, 2, 3, 4, 5, 6]
+  assert [r["log_window"] for r in rows] == [0] * 6   # no finite step to average: the step's own values, marked
   # no update was applied, so the schedule has not advanced: the rate logged is still the first
   assert [r["learning_rate"] for r in rows] == [pytest.approx(cfg.optim.learning_rate)] * 6
   assert (tmp_path / "w" / "checkpoints" / "6").is_dir()

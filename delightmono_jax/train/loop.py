@@ -273,7 +273,9 @@ def train(cfg: config_lib.Config, workdir, data_path: str | None = None, resume:
         skipped += 1
         logger.message(f"step {done}: skipped, non-finite {', '.join(failed)} ({skipped} skipped so far)")
       if done % cfg.train.log_every == 0 or done == total_steps:
-        values = window.means() or {k: float(v) for k, v in host.items() if not k.startswith("finite")}
+        # a window of skipped steps only: the last step's (non-finite) values, marked as a window of no finite step
+        values = window.means() or {**{k: float(v) for k, v in host.items() if not k.startswith("finite")},
+                                    "log_window": 0}
         # a skipped step leaves the optimiser's schedule count too: the rate of the last update applied
         values["learning_rate"] = float(schedule(max(step - skipped, 0)))
         values["skipped_steps"] = skipped
