@@ -103,7 +103,8 @@ class Checkpoints:
            skipped_steps: int = 0):
     """Saves ``state`` at ``state.step``, then its manifest; ``best_metric`` (lower is better) takes part in
     best-by-validation. A failed save raises UserError; the checkpoints saved before are untouched."""
-    meta = {"epoch": int(epoch), "config": json.dumps(config_lib.to_dict(cfg)), "model_fingerprint": config_lib.model_fingerprint(cfg),
+    meta = {"epoch": int(epoch), "config": json.dumps(config_lib.to_dict(cfg)),
+            "model_fingerprint": config_lib.model_fingerprint(cfg),
             "version": __version__, "metric_name": metric_name, "skipped_steps": int(skipped_steps)}
     metrics = None if best_metric is None else {"value": float(best_metric)}
     step = int(jax.device_get(state.step))
