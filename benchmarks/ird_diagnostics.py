@@ -5,10 +5,16 @@ On ``--frames`` evenly spaced snippets of a split (no augmentation), with the ch
 in training mode (as the step sees them):
 - every enabled term's value and the norm of its gradient on each parameter group (the routed gradients the train
   step applies: ``train.step.loss_and_aux``, one compiled ``jax.grad`` run once per term);
+- the gradient of each depth-net term on the bias of each scale's sigmoid head (the last conv before the sigmoid,
+  ``dispconv_<s>``; the sum of the term's gradient on that scale's logits over the pixels and both depth passes):
+  negative, a descent step raises every disparity of that scale (towards 1, the nearest depth), positive lowers it;
+  ``L_dg`` in its other form too (``loss.degradation_form``), so that one run shows both;
 - the depth net's sigmoid disparity at each scale (running statistics, as evaluation runs it): mean, range, the
   fraction of pixels at exactly 1 in float32 (where the sigmoid's derivative, computed as ``s (1 - s)``, is exactly
   0: no term can move such a pixel) or below 1e-6, and the spread within a frame (std / mean, averaged over the
-  frames; 0 is a constant depth);
+  frames; 0 is a constant depth); with ``L_dg``, the fraction of pixels whose clean disparity exceeds the degraded
+  frame's, in training mode (each pass normalised by its own batch's statistics, as ``L_dg`` sees them) and with
+  the running statistics;
 - the light field's theta and centre (mean and spread over the frames), and the Pearson correlation of L, of
   L * A and of R with the ground-truth illumination and albedo (grey, valid pixels);
 - ``--out PNG``: one row per frame: input | R | L | attenuation A | R L A | the degraded input | gt albedo |
@@ -18,6 +24,7 @@ in training mode (as the step sees them):
 """
 import argparse
 import dataclasses
+import re
 
 import delightmono_jax  # noqa: F401  (XLA flags before JAX initialises)
 import cv2
@@ -35,7 +42,7 @@ from delightmono_jax.ops.metrics import disp_to_depth
 from delightmono_jax.train.checkpoint import restore_for_inference
 from delightmono_jax.train.loop import train_keys
 from delightmono_jax.ops.masks import field_of_view
-from delightmono_jax.train.step import loss_and_aux
+from delightmono_jax.train.step import loss_and_aux, model_outputs
 
 
 def _pearson(a, b, mask) -> float:
@@ -54,6 +61,18 @@ def disparity_scales(disps: dict) -> dict:
                      "at_one": float(np.mean(disp == 1.0)), "below_1e-6": float(np.mean(disp < 1e-6)),
                      "spread": float(spread.mean())}
   return report
+
+
+def head_biases(depth_tree, scales) -> list:
+  """The bias of each scale's sigmoid head in a depth-group tree (parameters or their gradient): ``dispconv_<s>``
+  of the ResNet decoder, ``disp_<s>`` of the tests' tiny net; None for a scale without one (the ViT's DPT heads)."""
+  found = {}
+  for path, leaf in jax.tree_util.tree_flatten_with_path(depth_tree)[0]:
+    keys = [getattr(k, "key", str(k)) for k in path]
+    head = [k for k in keys if re.fullmatch(r"(disp|dispconv)_\d+", k)]
+    if head and keys[-1] == "bias":
+      found[int(head[0].rsplit("_", 1)[1])] = leaf
+  return [found.get(s) for s in scales]
 
 
 def _tile(image) -> np.ndarray:
@@ -91,24 +110,46 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
   names = list(jax.eval_shape(lambda p: loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0], params))
   weights = np.array([getattr(cfg.loss, f"w_{n}") for n in names], np.float32)
 
-  @jax.jit
-  def values_and_group_norms(params, stats, batch, selection):
-    """The terms, and the norm per group of the gradient of ``sum(selection * terms)``: one compiled program,
-    run once per term with a one-hot ``selection`` (0 x a finite term contributes exact zeros). The batch is an
-    argument, not a closed-over constant, which XLA would spend minutes constant-folding."""
-    def selected(p):
-      values = loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0]
-      return jnp.sum(selection * jnp.stack([values[n] for n in names])), values
-    grads, values = jax.grad(selected, has_aux=True)(params)
-    return values, jnp.stack([optax.tree.norm(grads[g]) for g in models.GROUPS])
+  scales = tuple(cfg.model.scales)
+
+  def term_gradients(cfg):
+    @jax.jit
+    def values_and_group_norms(params, stats, batch, selection):
+      """The terms, the norm per group of the gradient of ``sum(selection * terms)`` and that gradient on each
+      head's bias: one compiled program, run once per term with a one-hot ``selection`` (0 x a finite term
+      contributes exact zeros). The batch is an argument, not a closed-over constant, which XLA would spend minutes
+      constant-folding."""
+      def selected(p):
+        values = loss_and_aux(p, stats, batch, rng, networks, cfg)[1][0]
+        return jnp.sum(selection * jnp.stack([values[n] for n in names])), values
+      grads, values = jax.grad(selected, has_aux=True)(params)
+      biases = [jnp.sum(b) if b is not None else jnp.nan for b in head_biases(grads["depth"], scales)]
+      return values, jnp.stack([optax.tree.norm(grads[g]) for g in models.GROUPS]), jnp.stack(biases)
+    return values_and_group_norms
 
   print(f"{name}: {frames} snippets of split {split!r}; term values and the norms of their "
         "routed gradients per group (weighted as in the loss)")
   print(f"| term | value | weight | {' | '.join(models.GROUPS)} |")
   print("| --- | --- | --- |" + " --- |" * len(models.GROUPS))
+  bias_rows = []
+  values_and_group_norms = term_gradients(cfg)
   for i, term in enumerate(names):
-    values, norms = values_and_group_norms(params, stats, batch, weights * np.eye(len(names), dtype=np.float32)[i])
+    values, norms, biases = values_and_group_norms(params, stats, batch,
+                                                   weights * np.eye(len(names), dtype=np.float32)[i])
     print(f"| {term} | {float(values[term]):.5f} | {weights[i]:g} | " + " | ".join(f"{n:.3e}" for n in norms) + " |")
+    if norms[models.GROUPS.index("depth")] > 0:
+      bias_rows.append((term, biases))
+  if "degradation" in names:
+    other = "two_sided" if cfg.loss.degradation_form == "one_sided" else "one_sided"
+    other_cfg = dataclasses.replace(cfg, loss=dataclasses.replace(cfg.loss, degradation_form=other))
+    selection = weights * np.eye(len(names), dtype=np.float32)[names.index("degradation")]
+    bias_rows.append((f"degradation ({other})", term_gradients(other_cfg)(params, stats, batch, selection)[2]))
+  print("gradient on each sigmoid head's bias (weighted; negative: a descent step raises that scale's disparities "
+        "towards 1, the nearest depth)")
+  print("| term | " + " | ".join(f"scale {s}" for s in scales) + " |")
+  print("| --- |" + " --- |" * len(scales))
+  for term, biases in bias_rows:
+    print(f"| {term} | " + " | ".join(f"{float(b):+.3e}" for b in biases) + " |")
 
   needs = delightmono.Needs.for_training(cfg)
   clean, _ = jax.jit(lambda v, images: delightmono.forward(networks, cfg.model, v, images, False,
@@ -126,6 +167,12 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
   theta, center = np.asarray(outputs["theta"]), np.asarray(outputs["center"])
   print(f"light field: theta {theta.mean():.3f} +- {theta.std():.3f}, centre x {center[:, 0].mean():.3f} +- "
         f"{center[:, 0].std():.3f}, y {center[:, 1].mean():.3f} +- {center[:, 1].std():.3f}")
+  if "degradation" in names:
+    trained, _ = jax.jit(lambda v, b: model_outputs(networks, cfg, v, b, True))(variables, batch)
+    for mode, passes in (("training mode, as L_dg sees them", trained), ("running statistics", outputs)):
+      print(f"clean disparity above the degraded frame's ({mode}), fraction of pixels per scale: " + ", ".join(
+          f"scale {s} {np.mean(np.asarray(passes['disps'][s]) > np.asarray(passes['disps_degraded'][s])):.3f}"
+          for s in scales))
   depth = disp_to_depth(outputs["disps"][0], cfg.model.min_depth, cfg.model.max_depth)[1]
   attenuation = np.asarray(illumination.attenuation(depth, cfg.loss.beta, cfg.loss.attenuation_sign))
   light = np.asarray(outputs["light"])

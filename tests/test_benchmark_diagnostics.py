@@ -53,12 +53,19 @@ def test_ird_diagnostics_routes_each_term_to_its_groups_and_draws_the_panel(rend
   ird_diagnostics.diagnose(config.resolve(cfg), variables, render, "test", 2, str(panel), "init")
   printed = capsys.readouterr().out
   rows = {line.split("|")[1].strip(): [float(x) for x in line.split("|")[4:-1]]
-          for line in printed.splitlines() if line.startswith("| ") and not line.startswith(("| term", "| ---"))}
+          for line in printed.split("sigmoid head's bias")[0].splitlines()
+          if line.startswith("| ") and not line.startswith(("| term", "| ---"))}
   assert set(rows) == {t for terms in PAPER_GROUP_TERMS.values() for t in terms}
   for term, norms in rows.items():
     reached = {g for g, n in zip(models.GROUPS, norms) if n > 0}
     assert reached == {g for g, terms in PAPER_GROUP_TERMS.items() if term in terms}, term
+  bias_rows = {line.split("|")[1].strip(): [float(x) for x in line.split("|")[2:-1]]
+               for line in printed.split("sigmoid head's bias")[1].splitlines()
+               if line.startswith("| ") and not line.startswith(("| term", "| ---"))}
+  assert set(bias_rows) == {*PAPER_GROUP_TERMS["depth"], "degradation (two_sided)"}
+  assert all(len(row) == len(cfg.model.scales) and np.all(np.isfinite(row)) for row in bias_rows.values())
   assert printed.count("  scale ") == len(cfg.model.scales)
+  assert "clean disparity above the degraded frame's" in printed
   assert "light field: theta" in printed and "Pearson correlation" in printed
   assert cv2.imread(str(panel)).shape == (2 * 32, 8 * 32, 3)     # 2 frames x 8 tiles
 
@@ -71,6 +78,32 @@ def test_disparity_scales_counts_saturated_pixels_and_the_spread_in_each_frame()
   assert row["below_1e-6"] == pytest.approx(4 / 12)
   assert row["spread"] == pytest.approx((0.375 / 0.625 + 0 + 0) / 3, rel=1e-5)   # [1, 1, .25, .25]: std .375
   assert (row["min"], row["max"]) == (pytest.approx(1e-7), 1.0)
+
+
+def test_head_biases_finds_each_scale_s_sigmoid_head_bias_and_its_gradient():
+  cfg = config.Config()
+  tiny = models.init_variables(build_tiny_networks(cfg.model), jax.random.key(0), 32, 32)["depth"]["params"]
+  assert [b.shape for b in ird_diagnostics.head_biases(tiny, (0, 1, 2, 3))] == [(1,)] * 4
+  assert ird_diagnostics.head_biases(tiny, (0, 1, 2, 3))[2] is tiny["disp_2"]["bias"]
+  resnet_like = {"decoder": {"dispconv_1": {"conv": {"bias": jnp.ones(1), "kernel": jnp.ones((3, 3, 16, 1))}},
+                             "upconv_1_0": {"conv": {"bias": jnp.zeros(16)}}}}
+  found = ird_diagnostics.head_biases(resnet_like, (0, 1))
+  assert found[0] is None and found[1] is resnet_like["decoder"]["dispconv_1"]["conv"]["bias"]
+
+
+def test_l_dg_pushes_a_sigmoid_head_s_bias_towards_the_near_end_one_sided_and_the_far_end_two_sided():
+  """The mechanism behind the saturated heads (RESULTS.md): where the clean disparity exceeds the degraded frame's,
+  ``|stopgrad(s(z1)) - s(z2)|`` has a negative gradient on a bias shared by both logits (descent raises both towards
+  s = 1), and ``|s(z1) - s(z2)|`` below s = 0.5 a positive one (descent lowers both towards 0), of about the same
+  size: neither form is blind to a common shift of the logits."""
+  clean, degraded = jnp.array([-2.0, -1.5, -3.0]), jnp.array([-2.7, -2.0, -3.4])
+  one_sided = jax.grad(lambda b: jnp.mean(jnp.abs(jax.lax.stop_gradient(jax.nn.sigmoid(clean + b))
+                                                  - jax.nn.sigmoid(degraded + b))))(0.0)
+  two_sided = jax.grad(lambda b: jnp.mean(jnp.abs(jax.nn.sigmoid(clean + b) - jax.nn.sigmoid(degraded + b))))(0.0)
+  derivative = lambda z: jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
+  assert one_sided == pytest.approx(-float(jnp.mean(derivative(degraded))), rel=1e-6) and one_sided < 0
+  assert two_sided == pytest.approx(float(jnp.mean(derivative(clean) - derivative(degraded))), rel=1e-6)
+  assert two_sided > 0
 
 
 def test_a_sigmoid_at_exactly_one_passes_no_gradient_and_one_near_zero_still_does():
