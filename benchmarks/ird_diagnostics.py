@@ -13,8 +13,8 @@ in training mode (as the step sees them):
   fraction of pixels at exactly 1 in float32 (where the sigmoid's derivative, computed as ``s (1 - s)``, is exactly
   0: no term can move such a pixel) or below 1e-6, and the spread within a frame (std / mean, averaged over the
   frames; 0 is a constant depth); with ``L_dg``, the fraction of pixels whose clean disparity exceeds the degraded
-  frame's, in training mode (each pass normalised by its own batch's statistics, as ``L_dg`` sees them) and with
-  the running statistics;
+  frame's, in training mode (each pass normalised by its own batch's statistics, as ``L_dg`` sees them; here the
+  batch is the ``--frames`` snippets, not the training batch size) and with the running statistics;
 - the light field's theta and centre (mean and spread over the frames), and the Pearson correlation of L, of
   L * A and of R with the ground-truth illumination and albedo (grey, valid pixels);
 - ``--out PNG``: one row per frame: input | R | L | attenuation A | R L A | the degraded input | gt albedo |

@@ -13,6 +13,11 @@ import pytest
 from benchmarks import ird_diagnostics, learnability, photometric_signal
 from delightmono_jax import config, models
 from delightmono_jax.data.synthetic import render_dataset
+from delightmono_jax.ops import masks
+from delightmono_jax.ops.masks import field_of_view
+from delightmono_jax.train import loss_terms
+from tests.test_loss_choices import _only
+from tests.test_train_fov_mask import _content
 from tests.test_train_routing import PAPER_GROUP_TERMS
 from tests.tiny_networks import build_tiny_networks
 
@@ -64,8 +69,10 @@ def test_ird_diagnostics_routes_each_term_to_its_groups_and_draws_the_panel(rend
                if line.startswith("| ") and not line.startswith(("| term", "| ---"))}
   assert set(bias_rows) == {*PAPER_GROUP_TERMS["depth"], "degradation (two_sided)"}
   assert all(len(row) == len(cfg.model.scales) and np.all(np.isfinite(row)) for row in bias_rows.values())
+  assert bias_rows["degradation (two_sided)"] != bias_rows["degradation"]     # the other form is computed, not copied
   assert printed.count("  scale ") == len(cfg.model.scales)
-  assert "clean disparity above the degraded frame's" in printed
+  for mode in ("training mode", "running statistics"):
+    assert f"clean disparity above the degraded frame's ({mode}" in printed
   assert "light field: theta" in printed and "Pearson correlation" in printed
   assert cv2.imread(str(panel)).shape == (2 * 32, 8 * 32, 3)     # 2 frames x 8 tiles
 
@@ -80,30 +87,44 @@ def test_disparity_scales_counts_saturated_pixels_and_the_spread_in_each_frame()
   assert (row["min"], row["max"]) == (pytest.approx(1e-7), 1.0)
 
 
-def test_head_biases_finds_each_scale_s_sigmoid_head_bias_and_its_gradient():
+def test_head_biases_finds_the_bias_of_each_scale_s_sigmoid_head():
   cfg = config.Config()
   tiny = models.init_variables(build_tiny_networks(cfg.model), jax.random.key(0), 32, 32)["depth"]["params"]
-  assert [b.shape for b in ird_diagnostics.head_biases(tiny, (0, 1, 2, 3))] == [(1,)] * 4
   assert ird_diagnostics.head_biases(tiny, (0, 1, 2, 3))[2] is tiny["disp_2"]["bias"]
-  resnet_like = {"decoder": {"dispconv_1": {"conv": {"bias": jnp.ones(1), "kernel": jnp.ones((3, 3, 16, 1))}},
-                             "upconv_1_0": {"conv": {"bias": jnp.zeros(16)}}}}
-  found = ird_diagnostics.head_biases(resnet_like, (0, 1))
-  assert found[0] is None and found[1] is resnet_like["decoder"]["dispconv_1"]["conv"]["bias"]
+  resnet = jax.eval_shape(lambda: models.init_variables(models.build_networks(cfg.model), jax.random.key(0), 64, 64))
+  decoder = resnet["depth"]["params"]["decoder"]
+  found = ird_diagnostics.head_biases(resnet["depth"]["params"], (0, 1, 2, 3))
+  assert all(found[s] is decoder[f"dispconv_{s}"]["conv"]["bias"] for s in (0, 1, 2, 3))
+  assert ird_diagnostics.head_biases(resnet["depth"]["params"], (0, 4)) == [found[0], None]
 
 
-def test_l_dg_pushes_a_sigmoid_head_s_bias_towards_the_near_end_one_sided_and_the_far_end_two_sided():
-  """The mechanism behind the saturated heads (RESULTS.md): where the clean disparity exceeds the degraded frame's,
-  ``|stopgrad(s(z1)) - s(z2)|`` has a negative gradient on a bias shared by both logits (descent raises both towards
-  s = 1), and ``|s(z1) - s(z2)|`` below s = 0.5 a positive one (descent lowers both towards 0), of about the same
-  size: neither form is blind to a common shift of the logits."""
-  clean, degraded = jnp.array([-2.0, -1.5, -3.0]), jnp.array([-2.7, -2.0, -3.4])
-  one_sided = jax.grad(lambda b: jnp.mean(jnp.abs(jax.lax.stop_gradient(jax.nn.sigmoid(clean + b))
-                                                  - jax.nn.sigmoid(degraded + b))))(0.0)
-  two_sided = jax.grad(lambda b: jnp.mean(jnp.abs(jax.nn.sigmoid(clean + b) - jax.nn.sigmoid(degraded + b))))(0.0)
-  derivative = lambda z: jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
-  assert one_sided == pytest.approx(-float(jnp.mean(derivative(degraded))), rel=1e-6) and one_sided < 0
-  assert two_sided == pytest.approx(float(jnp.mean(derivative(clean) - derivative(degraded))), rel=1e-6)
-  assert two_sided > 0
+def test_l_dg_pushes_a_shared_head_bias_up_one_sided_and_down_two_sided():
+  """The signs the bias table shows (RESULTS.md), through the project's ``L_dg``: where the clean disparity exceeds
+  the degraded frame's, the one-sided term's gradient on a bias shared by both passes is the negative mean slope of
+  the degraded sigmoid (descent raises both towards 1); the two-sided term's adds the clean sigmoid's slope, which
+  below 0.5 is the larger (descent lowers both towards 0)."""
+  batch, outputs, _ = _content()
+  rng = np.random.default_rng(1)
+  clean = {s: jnp.asarray(rng.uniform(-3.0, -1.0, d.shape), jnp.float32) for s, d in outputs["disps"].items()}
+  degraded = {s: z - 0.5 for s, z in clean.items()}
+
+  def bias_gradient(form):
+    def loss(bias):
+      shifted = {"disps": {s: jax.nn.sigmoid(z + bias) for s, z in clean.items()},
+                 "disps_degraded": {s: jax.nn.sigmoid(z + bias) for s, z in degraded.items()}}
+      terms = loss_terms.compute_terms({**jax.tree.map(jnp.asarray, outputs), **shifted},
+                                       jax.tree.map(jnp.asarray, batch), _only("degradation", degradation_form=form),
+                                       jax.random.PRNGKey(0))
+      return terms["degradation"]
+    return float(jax.grad(loss)(0.0))
+
+  slope = lambda z: jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
+  fov = field_of_view({k: jnp.asarray(v) for k, v in batch.items()})
+  def mean_slope(logits):
+    return np.mean([float(masks.masked_mean(slope(z), masks.shrink(fov, 2**s))) for s, z in logits.items()])
+  one, two = bias_gradient("one_sided"), bias_gradient("two_sided")
+  assert one == pytest.approx(-mean_slope(degraded), rel=1e-4) and one < 0
+  assert two == pytest.approx(mean_slope(clean) - mean_slope(degraded), rel=1e-4) and two > 0
 
 
 def test_a_sigmoid_at_exactly_one_passes_no_gradient_and_one_near_zero_still_does():
