@@ -14,7 +14,6 @@ from benchmarks import ird_diagnostics, learnability, photometric_signal
 from delightmono_jax import config, models
 from delightmono_jax.data.synthetic import render_dataset
 from delightmono_jax.ops import masks
-from delightmono_jax.ops.masks import field_of_view
 from delightmono_jax.train import loss_terms
 from tests.test_loss_choices import _only
 from tests.test_train_fov_mask import _content
@@ -119,7 +118,7 @@ def test_l_dg_pushes_a_shared_head_bias_up_one_sided_and_down_two_sided():
     return float(jax.grad(loss)(0.0))
 
   slope = lambda z: jax.nn.sigmoid(z) * (1 - jax.nn.sigmoid(z))
-  fov = field_of_view({k: jnp.asarray(v) for k, v in batch.items()})
+  fov = masks.field_of_view({k: jnp.asarray(v) for k, v in batch.items()})
   def mean_slope(logits):
     return np.mean([float(masks.masked_mean(slope(z), masks.shrink(fov, 2**s))) for s, z in logits.items()])
   one, two = bias_gradient("one_sided"), bias_gradient("two_sided")
