@@ -89,6 +89,8 @@ class LossConfig:
                                                # every scale's upsampled depth); the degraded image: the finest
   degradation_form: str = "one_sided"          # |stopgrad(s(I_t)) - s(I_dg)|, or "two_sided" (no stop-gradient)
   degradation_scales: str = "all"              # L_dg over every scale's sigmoid disparity, or "finest"
+  degradation_statistics: str = "separate"     # the degraded pass normalised by its own batch statistics, or
+                                               # "joint": with the clean target's, in one pass that gives both
   degradation_start_step: int = 0              # L_dg's warm-up: its weight is 0 before this step and rises
   degradation_ramp_steps: int = 0              # linearly to w_degradation over this many steps (0: at once)
   ratio_image: str = "mean"                    # the grey image of L_ratio: "mean" of RGB, "luma" (Rec. 601), "max"
@@ -363,6 +365,7 @@ def _rules() -> dict:
       "loss.reconstruction_scales": _one_of(("finest", "all")),
       "loss.degradation_form": _one_of(("one_sided", "two_sided")),
       "loss.degradation_scales": _one_of(("all", "finest")),
+      "loss.degradation_statistics": _one_of(("separate", "joint")),
       "loss.degradation_start_step": _at_least(0), "loss.degradation_ramp_steps": _at_least(0),
       "loss.ratio_image": _one_of(("mean", "luma", "max")),
       "loss.ratio_hi": _between(0.0, 100.0), "loss.ratio_lo": _between(0.0, 100.0),

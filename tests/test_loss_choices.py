@@ -62,6 +62,15 @@ def test_degradation_scales_and_form():
   assert all(float(jnp.abs(g).max()) > 0.0 for g in two.values())
 
 
+def test_with_joint_statistics_the_target_of_l_dg_is_the_clean_half_of_the_shared_pass():
+  batch, outputs, degraded = _content()
+  shared = {s: np.clip(d + 0.1, 0.0, 1.0) for s, d in outputs["disps"].items()}
+  cfg = _only("degradation", degradation_statistics="joint")
+  joint = _terms({**outputs, "disps_dg_clean": shared}, batch, cfg, degraded)["degradation"]
+  np.testing.assert_allclose(joint, np.mean([np.abs(shared[s] - degraded[s]).mean() for s in SCALES]), rtol=1e-5)
+  assert abs(joint - _terms(outputs, batch, cfg, degraded)["degradation"]) > 1e-3
+
+
 def test_the_degradation_warm_up_is_zero_then_a_linear_ramp_to_the_weight():
   cfg = config_lib.LossConfig(w_degradation=2.0, degradation_start_step=10, degradation_ramp_steps=4)
   weights = [float(loss_terms.weight(cfg, "degradation", jnp.asarray(s))) for s in (0, 9, 10, 11, 13, 500)]
@@ -122,6 +131,7 @@ def test_the_defaults_keep_earlier_checkpoints_fingerprints_and_configs():
 @pytest.mark.parametrize("key, value", [("loss.degradation_form", "both"), ("loss.ratio_image", "hsv"),
                                         ("model.light_units", "mm"), ("loss.attenuation_depth", "log"),
                                         ("loss.reconstruction_scales", "coarsest"), ("loss.degradation_scales", "2"),
+                                        ("loss.degradation_statistics", "shared"),
                                         ("loss.degradation_start_step", -1)])
 def test_an_unknown_choice_is_refused_naming_the_field(key, value):
   with pytest.raises(ValueError, match=key.replace(".", r"\.")):

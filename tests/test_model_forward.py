@@ -68,3 +68,32 @@ def test_the_degraded_pass_is_the_depth_net_on_the_degraded_image_and_carries_no
 
   grads = jax.grad(degraded_sum)(variables["illumination"]["params"])
   assert all(float(jnp.abs(g).max()) == 0.0 for g in jax.tree.leaves(grads))
+
+
+def test_joint_statistics_normalise_the_clean_target_and_the_degraded_frames_together():
+  cfg, networks, variables = train_fixtures.tiny_setup(degradation_statistics="joint")
+  separate_cfg = train_fixtures.tiny_config()
+  assert "batch_stats" in variables["depth"]
+  frames = train_fixtures.random_batch(batch_size=2)["images_aug"]
+  needs = delightmono.Needs.for_training(cfg)
+  assert needs.degradation.statistics == "joint"
+  outputs, stats = delightmono.forward(networks, cfg.model, variables, frames, True, needs)
+  both = jnp.concatenate([to_float(frames)[:, 0], outputs["degraded"]])
+  expected, _ = networks.depth.apply(variables["depth"], both, train=True, mutable=["batch_stats"])
+  for s in cfg.model.scales:
+    np.testing.assert_allclose(outputs["disps_dg_clean"][s], expected[s][:2], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(outputs["disps_degraded"][s], expected[s][2:], rtol=1e-5, atol=1e-6)
+
+  separate, separate_stats = delightmono.forward(networks, cfg.model, variables, frames, True,
+                                                 delightmono.Needs.for_training(separate_cfg))
+  assert "disps_dg_clean" not in separate
+  np.testing.assert_allclose(separate["degraded"], outputs["degraded"], rtol=1e-6)
+  # each pass normalised by its own batch: the degraded disparities differ, and so does the clean target
+  assert float(jnp.abs(separate["disps_degraded"][0] - outputs["disps_degraded"][0]).max()) > 1e-3
+  assert float(jnp.abs(outputs["disps"][0] - outputs["disps_dg_clean"][0]).max()) > 1e-3
+  # the running statistics still describe the clean frames alone
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6), stats["depth"], separate_stats["depth"])
+
+  inference, _ = delightmono.forward(networks, cfg.model, variables, frames, False, needs)
+  for s in cfg.model.scales:   # with the running statistics the batch's make-up does not matter
+    np.testing.assert_allclose(inference["disps_dg_clean"][s], inference["disps"][s], rtol=1e-5, atol=1e-6)

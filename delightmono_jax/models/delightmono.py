@@ -23,10 +23,15 @@ class Degradation:
   beta: float
   attenuation_sign: float
   mean_normalised: bool
+  # "separate": the degraded frames in a pass of their own (in training each pass normalised by its own batch's
+  # statistics); "joint": the clean and degraded targets in one pass, normalised together, whose clean half is then
+  # L_dg's target (``disps_dg_clean``)
+  statistics: str = "separate"
 
   @classmethod
   def from_loss(cls, loss_cfg) -> "Degradation":
-    return cls(loss_cfg.beta, loss_cfg.attenuation_sign, loss_cfg.attenuation_depth == "mean_normalised")
+    return cls(loss_cfg.beta, loss_cfg.attenuation_sign, loss_cfg.attenuation_depth == "mean_normalised",
+               loss_cfg.degradation_statistics)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,8 +128,9 @@ def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool
   Returns ``(outputs, batch_stats)``: outputs, where needed, ``disps {s: [B, H / 2^s, W / 2^s, 1]}`` (sigmoid; the
   finest scale's depth at full resolution is the IRD model's D), ``T [S, B, 4, 4]`` (target -> each source),
   ``reflectance [F', B, H, W, 3]``, ``light [B, H, W, 1]``, ``theta [B]``, ``center [B, 2]``, ``degraded
-  [B, H, W, 3]`` (the degraded target, no gradient) and ``disps_degraded {s: ...}`` (its disparities; its pass
-  updates no statistics: they describe the clean images).
+  [B, H, W, 3]`` (the degraded target, no gradient), ``disps_degraded {s: ...}`` (its disparities; its pass
+  updates no statistics: they describe the clean images) and, with joint statistics, ``disps_dg_clean {s: ...}``
+  (the clean target's disparities from the pass it shares with the degraded one).
   """
   frames = to_float(frames)
   _, _, height, width, _ = frames.shape
@@ -152,5 +158,10 @@ def forward(networks, model_cfg, variables: dict, frames: jax.Array, train: bool
         frames[:, 0], outputs["light"], depth, settings.beta,
         settings.attenuation_sign, fov, settings.mean_normalised))
     outputs["degraded"] = degraded
-    outputs["disps_degraded"] = _apply(networks.depth, variables["depth"], degraded, train)[0]
+    if settings.statistics == "joint":
+      joint = _apply(networks.depth, variables["depth"], jnp.concatenate([frames[:, 0], degraded]), train)[0]
+      outputs["disps_dg_clean"] = {s: d[:degraded.shape[0]] for s, d in joint.items()}
+      outputs["disps_degraded"] = {s: d[degraded.shape[0]:] for s, d in joint.items()}
+    else:
+      outputs["disps_degraded"] = _apply(networks.depth, variables["depth"], degraded, train)[0]
   return outputs, {k: v for k, v in stats.items() if v is not None}

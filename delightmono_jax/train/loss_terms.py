@@ -9,7 +9,8 @@ sum gives every parameter group exactly the gradient of its own terms (docs/loss
 
 Stop-gradients that are part of a term's definition are always applied: the degraded image carries no gradient
 into ``L`` or ``D``, and the clean disparity is the target of ``L_dg`` (unless ``loss.degradation_form`` is
-"two_sided"). The open choices of docs/open_choices.md are ``LossConfig`` fields, today's behaviour the default.
+"two_sided"; with ``loss.degradation_statistics`` "joint", the clean half of the pass it shares with the degraded
+frames). The open choices of docs/open_choices.md are ``LossConfig`` fields, today's behaviour the default.
 
 No term reads a pixel outside the field of view (``batch['fov_mask']``, all ones where the data has none): means,
 percentiles and depth normalisations run over its pixels (``ops.masks``), a photometric error counts where its SSIM
@@ -180,8 +181,9 @@ def compute_terms(outputs: dict, batch: dict, cfg, rng: jax.Array, routed: bool 
   if loss_cfg.use_degradation:
     clean = jax.lax.stop_gradient if loss_cfg.degradation_form == "one_sided" else (lambda x: x)
     dg_scales = scales if loss_cfg.degradation_scales == "all" else scales[:1]
+    target = outputs.get("disps_dg_clean", outputs["disps"])
     terms["degradation"] = sum(
-        masks.masked_mean(jnp.abs(clean(outputs["disps"][s]) - outputs["disps_degraded"][s]), masks.shrink(fov, 2**s))
+        masks.masked_mean(jnp.abs(clean(target[s]) - outputs["disps_degraded"][s]), masks.shrink(fov, 2**s))
         for s in dg_scales
     ) / len(dg_scales)
   return terms
