@@ -50,6 +50,13 @@ def _pearson(a, b, mask) -> float:
   return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
 
 
+def clean_above_degraded(outputs: dict) -> dict:
+  """Per scale, the fraction of pixels where ``L_dg``'s target (the clean disparity; with joint statistics the
+  shared pass's clean half) exceeds the degraded frame's disparity."""
+  target = outputs.get("disps_dg_clean", outputs["disps"])
+  return {s: float(np.mean(np.asarray(target[s]) > np.asarray(d))) for s, d in outputs["disps_degraded"].items()}
+
+
 def disparity_scales(disps: dict) -> dict:
   """``{scale: sigmoid disparity [B, h, w, 1]}`` -> ``{scale: {mean, min, max, at_one, below_1e-6, spread}}``:
   the fractions of pixels at exactly 1.0 and below 1e-6, and the mean over frames of each frame's std / mean."""
@@ -171,8 +178,7 @@ def diagnose(cfg, variables, data: str, split: str, frames: int, out: str | None
     trained, _ = jax.jit(lambda v, b: model_outputs(networks, cfg, v, b, True))(variables, batch)
     for mode, passes in (("training mode, as L_dg sees them", trained), ("running statistics", outputs)):
       print(f"clean disparity above the degraded frame's ({mode}), fraction of pixels per scale: " + ", ".join(
-          f"scale {s} {np.mean(np.asarray(passes['disps'][s]) > np.asarray(passes['disps_degraded'][s])):.3f}"
-          for s in scales))
+          f"scale {s} {fraction:.3f}" for s, fraction in clean_above_degraded(passes).items()))
   depth = disp_to_depth(outputs["disps"][0], cfg.model.min_depth, cfg.model.max_depth)[1]
   attenuation = np.asarray(illumination.attenuation(depth, cfg.loss.beta, cfg.loss.attenuation_sign))
   light = np.asarray(outputs["light"])

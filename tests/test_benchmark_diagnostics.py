@@ -86,6 +86,13 @@ def test_disparity_scales_counts_saturated_pixels_and_the_spread_in_each_frame()
   assert (row["min"], row["max"]) == (pytest.approx(1e-7), 1.0)
 
 
+def test_the_clean_above_degraded_fraction_reads_l_dg_s_target():
+  clean, degraded = np.array([0.2, 0.6, 0.6, 0.9]), np.array([0.5, 0.5, 0.5, 0.5])
+  outputs = {"disps": {0: clean}, "disps_degraded": {0: degraded}}
+  assert ird_diagnostics.clean_above_degraded(outputs) == {0: 0.75}
+  assert ird_diagnostics.clean_above_degraded({**outputs, "disps_dg_clean": {0: 1 - clean}}) == {0: 0.25}
+
+
 def test_head_biases_finds_the_bias_of_each_scale_s_sigmoid_head():
   cfg = config.Config()
   tiny = models.init_variables(build_tiny_networks(cfg.model), jax.random.key(0), 32, 32)["depth"]["params"]
