@@ -107,11 +107,14 @@ STUDIES = {
                                    Row("delightmono_dg_two_sided", "delightmono_r18.py",
                                        ("loss.degradation_form=two_sided",)),
                                    Row("delightmono_dg_joint_stats", "delightmono_r18.py",
-                                       ("loss.degradation_statistics=joint",))), (0,), COMPARISON,
+                                       ("loss.degradation_statistics=joint",)),
+                                   Row("delightmono_wdg0.1_joint_stats", "delightmono_r18.py",
+                                       ("loss.w_degradation=0.1", "loss.degradation_statistics=joint"))),
+                       (0,), COMPARISON,
                        "why DeLightMono collapses here (RESULTS.md): the full model with L_dg weighted down, on the "
                        "finest scale only, switched on after the depth net has learnt, as the paper writes it "
                        "(no stop-gradient on the clean disparity), or with its clean target and degraded frames "
-                       "normalised together"),
+                       "normalised together (at weight 1 or 0.1)"),
     "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
                          "the baseline on the preset's noisy frames: does it learn at all?"),
     "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),
