@@ -5,7 +5,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from delightmono_jax import cli, config, models
@@ -81,9 +80,10 @@ def test_finetune_modes_update_only_what_they_train(finetune, encoder_moves, ada
   def loss(p):
     return sum(jnp.mean(d) for d in net.apply({"params": p["depth"]}, _images(), train=True).values())
   updates, _ = tx.update(jax.grad(loss)(params), tx.init(params), params)
-  new = optax.apply_updates(params, updates)
-  changed = {jax.tree_util.keystr(p): not np.array_equal(a, b) for (p, a), b in
-             zip(jax.tree_util.tree_leaves_with_path(params["depth"]), jax.tree.leaves(new["depth"]))}
+  # the updates, not the updated values: an adapter whose gradient is ~1e-16 gets an Adam step of ~1e-10, which a
+  # float32 weight of ~0.1 cannot show
+  changed = {jax.tree_util.keystr(p): bool(np.any(np.asarray(u) != 0))
+             for p, u in jax.tree_util.tree_leaves_with_path(updates["depth"])}
   encoder = {k: v for k, v in changed.items() if k.startswith("['encoder']") and "lora_" not in k}
   assert any(encoder.values()) if encoder_moves else not any(encoder.values())
   adapters = [v for k, v in changed.items() if "lora_" in k]
