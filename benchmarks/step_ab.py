@@ -1,6 +1,7 @@
-"""A change to one module of the train step, timed before and after in one process: the step compiled with the
-module as it is at git revision ``--rev`` and with the working tree's, one step of each per round in alternation,
-so that the machine's load moves both alike.
+"""A change to the train step, timed before and after in one process, one step of each per round in alternation so
+that the machine's load moves both alike. The change is either to one module (``--rev``: the step compiled with the
+module as it is at that git revision, against the working tree's) or to the config (``--overrides``: the config as
+it is, against it with the overrides, such as ``loss.degradation_statistics=joint``).
 
 The old version's source runs in a module of its own, whose functions stand in for the installed module's while the
 old step is traced and compiled. Only what the package reaches through the module's attributes is swapped
@@ -8,8 +9,8 @@ old step is traced and compiled. Only what the package reaches through the modul
 tree's version. ``benchmarks/step_fingerprint.py`` tells whether the two are the same computation; this, how long
 each takes.
 
-  python -m benchmarks.step_ab --rev REV [--module delightmono_jax/train/loss_terms.py] [--config delightmono]
-                               [--size 128x160] [--batch 4] [--rounds 10]
+  python -m benchmarks.step_ab (--rev REV [--module delightmono_jax/train/loss_terms.py] | --overrides KEY=VALUE ...)
+                               [--config delightmono] [--size 128x160] [--batch 4] [--rounds 10]
 """
 import argparse
 import contextlib
@@ -23,6 +24,7 @@ from benchmarks.common import alternating_times, step_time_text  # first: XLA fl
 from benchmarks.train_step import CONFIGS, JaxStep, parse_size
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+DEFAULT_MODULE = "delightmono_jax/train/loss_terms.py"
 
 
 def module_at(path: str, rev: str) -> types.ModuleType:
@@ -52,23 +54,43 @@ def swapped(target: types.ModuleType, replacement: types.ModuleType):
       setattr(target, name, value)
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  parser.add_argument("--rev", required=True, help="the git revision of the 'before' version")
-  parser.add_argument("--module", default="delightmono_jax/train/loss_terms.py")
-  parser.add_argument("--config", default="delightmono", help=f"one of {sorted(CONFIGS)} or a config name")
-  parser.add_argument("--size", default="128x160")
-  parser.add_argument("--batch", type=int, default=4)
-  parser.add_argument("--rounds", type=int, default=10)
-  args = parser.parse_args()
-  height, width = parse_size(args.size)
+def build_pair(args, height: int, width: int) -> tuple[str, JaxStep, JaxStep]:
+  """(what is compared, the step before the change, the step after it)."""
+  if args.overrides:
+    before = JaxStep(args.config, height, width, args.batch)
+    after = JaxStep(args.config, height, width, args.batch, overrides=args.overrides)
+    return f"{args.config} against {args.config} with {' '.join(args.overrides)}", before, after
   installed = importlib.import_module(args.module.removesuffix(".py").replace("/", "."))
   with swapped(installed, module_at(args.module, args.rev)) as names:
     before = JaxStep(args.config, height, width, args.batch)
   after = JaxStep(args.config, height, width, args.batch)
-  print(f"{args.module} at {args.rev} ({len(names)} functions swapped) against the working tree; {args.config}, "
-        f"{args.size}, batch {args.batch}; XLA: {before.flops / 1e9:.3f} -> {after.flops / 1e9:.3f} GFLOP/step, temp "
-        f"{before.memory.temp_size_in_bytes} -> {after.memory.temp_size_in_bytes} B")
+  compared = f"{args.module} at {args.rev} ({len(names)} functions swapped) against the working tree; {args.config}"
+  return compared, before, after
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  change = parser.add_mutually_exclusive_group(required=True)
+  change.add_argument("--rev", help="the git revision of the 'before' version of --module")
+  change.add_argument("--overrides", nargs="+", help="config overrides (key=value) of the 'after' step")
+  parser.add_argument("--module", help="with --rev: the module to compare (default: " + DEFAULT_MODULE + ")")
+  parser.add_argument("--config", default="delightmono", help=f"one of {sorted(CONFIGS)} or a config name")
+  parser.add_argument("--size", default="128x160")
+  parser.add_argument("--batch", type=int, default=4)
+  parser.add_argument("--rounds", type=int, default=10)
+  args = parser.parse_args(argv)
+  if args.overrides and args.module:
+    parser.error("--module goes with --rev; --overrides changes the config, not a module")
+  args.module = args.module or DEFAULT_MODULE
+  return args
+
+
+def main():
+  args = parse_args()
+  height, width = parse_size(args.size)
+  compared, before, after = build_pair(args, height, width)
+  print(f"{compared}, {args.size}, batch {args.batch}; XLA: {before.flops / 1e9:.3f} -> {after.flops / 1e9:.3f} "
+        f"GFLOP/step, temp {before.memory.temp_size_in_bytes} -> {after.memory.temp_size_in_bytes} B")
   for step in (before, after):   # the first call of a compiled step faults its buffers in: untimed
     step()
   times, _ = alternating_times({"before": before, "after": after}, args.rounds)

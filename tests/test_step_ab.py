@@ -39,3 +39,22 @@ def test_only_the_replacement_s_own_functions_stand_in_and_all_come_back():
   with pytest.raises(RuntimeError), step_ab.swapped(target, old):
     raise RuntimeError("a failed compile")
   assert target.f is original_f and target.h is original_h
+
+
+def test_a_config_change_compares_the_config_with_and_without_the_overrides(monkeypatch):
+  built = []
+  monkeypatch.setattr(step_ab, "JaxStep", lambda *args, overrides=(): built.append((args, tuple(overrides))))
+  args = step_ab.parse_args(["--overrides", "loss.degradation_statistics=joint", "loss.w_degradation=0.1",
+                             "--config", "tiny", "--batch", "2"])
+  compared, _, _ = step_ab.build_pair(args, 64, 64)
+  assert built == [(("tiny", 64, 64, 2), ()),
+                   (("tiny", 64, 64, 2), ("loss.degradation_statistics=joint", "loss.w_degradation=0.1"))]
+  assert "loss.degradation_statistics=joint loss.w_degradation=0.1" in compared
+
+
+def test_the_change_is_a_revision_or_overrides_and_a_module_goes_with_a_revision(capsys):
+  assert step_ab.parse_args(["--rev", "HEAD"]).module == step_ab.DEFAULT_MODULE
+  for argv in ([], ["--rev", "HEAD", "--overrides", "a=1"], ["--overrides", "a=1", "--module", "x.py"]):
+    with pytest.raises(SystemExit):
+      step_ab.parse_args(argv)
+  assert "--module goes with --rev" in capsys.readouterr().err
