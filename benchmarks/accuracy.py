@@ -156,9 +156,23 @@ def row_config(study: Study, row: Row, seed: int) -> config_lib.Config:
   return dataclasses.replace(cfg, name=row.name)
 
 
+SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
+
+
+def cpu_description(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> dict:
+  """The CPU's model name and which of ``SIMD_FLAGS`` it has (Linux; empty elsewhere). XLA compiles for the
+  instructions it finds, so a float32 run's numbers can differ from one CPU model to another."""
+  if not cpuinfo.is_file():
+    return {}
+  fields = dict(line.split(":", 1) for line in cpuinfo.read_text().splitlines() if ":" in line)
+  fields = {k.strip(): v.strip() for k, v in fields.items()}
+  flags = set(fields.get("flags", "").split())
+  return {"cpu_model": fields.get("model name", ""), "simd": [f for f in SIMD_FLAGS if f in flags]}
+
+
 def machine() -> dict:
   return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-          "cpus": os.cpu_count(), "python": platform.python_version(),
+          **cpu_description(), "cpus": os.cpu_count(), "python": platform.python_version(),
           "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
 

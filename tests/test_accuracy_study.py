@@ -139,3 +139,12 @@ def test_each_row_is_paired_with_the_baseline_run_of_the_same_seed():
   single = accuracy_report.paired_table({k: rows[k][:1] for k in ("monodepth2_r18", "delightmono_r18")})
   assert single.splitlines()[2].split(" | ")[2] == "-10.0 %"   # one pair: no spread
   assert accuracy_report.paired_table({"enhance_clahe": rows["enhance_clahe"]}) == ""
+
+
+def test_the_machine_record_names_the_cpu_model_and_its_simd_instructions(tmp_path):
+  cpuinfo = tmp_path / "cpuinfo"
+  core = "processor\t: {}\nmodel name\t: AMD EPYC 9B14\nflags\t\t: fpu sse4_2 avx avx2 fma avx512f avx512vl\n\n"
+  cpuinfo.write_text(core.format(0) + core.format(1))
+  assert accuracy.cpu_description(cpuinfo) == {"cpu_model": "AMD EPYC 9B14",
+                                               "simd": ["sse4_2", "avx", "avx2", "fma", "avx512f"]}
+  assert accuracy.cpu_description(tmp_path / "absent") == {}
