@@ -14,6 +14,8 @@ Row 0 of every table, the flat wall, predicts each test frame's median ground-tr
 """
 import argparse
 import dataclasses
+import functools
+import hashlib
 import json
 import os
 import pathlib
@@ -133,6 +135,19 @@ def study_data(data: dict) -> str:
                             progress=True, reuse=True, **fields))
 
 
+@functools.lru_cache
+def data_digests(root: str) -> dict:
+  """sha256 of a dataset's files by kind (each sequence's ``rgb/``, ``depth/``, ``maps/``, ``poses.npy`` ... together;
+  files at the top by name): two runs' data compared part by part, since the same preset and seed rendered on another
+  CPU can differ in the last bits."""
+  hashes = {}
+  for file in sorted(p for p in pathlib.Path(root).rglob("*") if p.is_file()):
+    parts = file.relative_to(root).parts
+    kind = parts[1] if len(parts) > 1 else parts[0]
+    hashes.setdefault(kind, hashlib.sha256()).update("/".join(parts).encode() + b"\0" + file.read_bytes())
+  return {kind: h.hexdigest() for kind, h in sorted(hashes.items())}
+
+
 def sci_enhancer(cfg: config_lib.Config, data: str, folder: pathlib.Path) -> tuple[str, dict]:
   """The study's SCI file (``folder/sci_enhancer.npz``), trained on ``data``'s training frames if it is not there
   yet -> (its path, its meta)."""
@@ -225,7 +240,7 @@ def run_row(name: str, study: Study, row: Row, seed: int, data: str, results=RES
   commits = run_info.training_commits(workdir) or [run_info.code_commit()]   # what trained, resumes included
   record = {"study": name, "row": row.name, "config_file": f"configs/{row.config}", "seed": seed,
             "overrides": [*BUDGET, *study.overrides, *row.overrides, f"train.seed={seed}"],
-            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data},
+            "config": config_lib.to_dict(cfg), "data": {**study.data, "path": data, "sha256": data_digests(data)},
             "commit": commits[-1], "training_commits": commits, "evaluation_commit": run_info.code_commit(),
             "machine": machine(), "steps": int(jax.device_get(result.state.step)),
             "wall_seconds": {"training": wall, "test_evaluation": eval_seconds},
@@ -255,7 +270,7 @@ def flat_wall(name: str, study: Study, data: str, results=RESULTS) -> dict:
   report = evaluate.evaluate_model(cfg, _FlatWall(), data=data, split="test", dataset="synthetic", batch_size=8,
                                    pose=False, checkpoint="flat wall")
   print(evaluate.summary(report))
-  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data}, "commit": run_info.code_commit(),
+  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data, "sha256": data_digests(data)}, "commit": run_info.code_commit(),
             "test": report}
   export.write_json(out, record)
   return record

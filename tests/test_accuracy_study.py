@@ -148,3 +148,19 @@ def test_the_machine_record_names_the_cpu_model_and_its_simd_instructions(tmp_pa
   assert accuracy.cpu_description(cpuinfo) == {"cpu_model": "AMD EPYC 9B14",
                                                "simd": ["sse4_2", "avx", "avx2", "fma", "avx512f"]}
   assert accuracy.cpu_description(tmp_path / "absent") == {}
+
+
+def test_the_data_digests_tell_which_part_of_a_dataset_differs(tmp_path):
+  for root in (tmp_path / "a", tmp_path / "b"):
+    for kind, name in (("rgb", "000.png"), ("depth", "000.npy")):
+      (root / "seq_000" / kind).mkdir(parents=True)
+      (root / "seq_000" / kind / name).write_bytes(b"frame")
+    (root / "seq_000" / "poses.npy").write_bytes(b"poses")
+    (root / "manifest.json").write_text("{}")
+  same = accuracy.data_digests(str(tmp_path / "a"))
+  assert set(same) == {"rgb", "depth", "poses.npy", "manifest.json"}
+  assert accuracy.data_digests(str(tmp_path / "b")) == same
+  (tmp_path / "b" / "seq_000" / "rgb" / "000.png").write_bytes(b"framf")   # one byte off
+  (tmp_path / "b" / "seq_000" / "depth" / "000.npy").rename(tmp_path / "b" / "seq_000" / "depth" / "001.npy")
+  changed = accuracy.data_digests.__wrapped__(str(tmp_path / "b"))
+  assert {k for k in same if changed[k] != same[k]} == {"rgb", "depth"}   # a renamed file counts too
