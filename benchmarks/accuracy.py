@@ -1,13 +1,13 @@
 """Accuracy studies on the built-in synthetic endoscope: does the depth net learn, and do DeLightMono's terms help?
 
 Every row of a study is a config file of ``configs/`` trained under the study's budget (the same data, resolution,
-batch, steps, frame offsets and learning rate for every row), then scored on the test split exactly as
-``delightmono evaluate`` scores it. Each finished run writes one JSON, final once written:
-``benchmarks/results/accuracy/<study>/<row>-seed<k>.json`` (config, git commit, machine, wall time, the validation
-learning curve, the test evaluation: the 7 metrics overall and per quartile of ground-truth illumination, the
-decomposition scores, pose ATE). A run that is interrupted resumes exactly from its latest checkpoint in
-``runs/accuracy/<study>/<row>-seed<k>`` when the command is given again, so a study can be spread over sittings.
-Row 0 of every table, the flat wall, predicts each test frame's median ground-truth depth everywhere.
+batch, steps, frame offsets and learning rate for every row), then scored on the test split exactly as ``delightmono
+evaluate`` scores it. Each finished run writes one JSON, final once written:
+``benchmarks/results/accuracy/<study>/<row>-seed<k>.json`` (config, git commit, machine and CPU, the data's sha256 per
+part, wall time, the validation learning curve, the test evaluation: the 7 metrics overall and per quartile of
+ground-truth illumination, the decomposition scores, pose ATE). A run that is interrupted resumes exactly from its
+latest checkpoint in ``runs/accuracy/<study>/<row>-seed<k>`` when the command is given again, so a study can be spread
+over sittings. Row 0 of every table, the flat wall, predicts each test frame's median ground-truth depth everywhere.
 
   python -m benchmarks.accuracy --study pilot [--rows NAME ...] [--seeds 0 1]   # train what is missing
   python -m benchmarks.accuracy --table                                          # tables and figures
