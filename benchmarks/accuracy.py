@@ -270,8 +270,8 @@ def flat_wall(name: str, study: Study, data: str, results=RESULTS) -> dict:
   report = evaluate.evaluate_model(cfg, _FlatWall(), data=data, split="test", dataset="synthetic", batch_size=8,
                                    pose=False, checkpoint="flat wall")
   print(evaluate.summary(report))
-  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data, "sha256": data_digests(data)}, "commit": run_info.code_commit(),
-            "test": report}
+  record = {"study": name, "row": "flat_wall", "data": {**study.data, "path": data, "sha256": data_digests(data)},
+            "commit": run_info.code_commit(), "test": report}
   export.write_json(out, record)
   return record
 
