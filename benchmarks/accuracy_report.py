@@ -1,17 +1,20 @@
 """Tables and figures of the accuracy studies, from the JSONs ``benchmarks/accuracy.py`` wrote.
 
-Per study folder: ``tables.md`` (the paper's 7 columns, mean and sample standard deviation over seeds, overall
-and in the darkest quarter of ground-truth illumination; each row paired with the baseline run of the same seed; the
-ablation table in the layout of the paper's Table 3), ``quartiles.png`` (abs_rel per illumination quartile for each
-row, bars at the seeds' mean, whiskers at their min and max), ``curves.png`` (validation abs_rel against steps) and,
-where the runs' checkpoints are still on disk, ``qualitative.png`` (test frames: input | ground-truth depth |
-baseline | DeLightMono | R | L).
+Per study folder: ``tables.md`` (the paper's 7 columns, mean and sample standard deviation over seeds, overall and in
+the darkest quarter of ground-truth illumination; each row paired with the baseline run of the same seed, with the
+Student-t interval of the mean change and the sign test's p; the ablation table in the layout of the paper's Table 3),
+``quartiles.png`` (abs_rel per illumination quartile for each row, bars at the seeds' mean, whiskers at their min and
+max), ``curves.png`` (validation abs_rel against steps) and, where the runs' checkpoints are still on disk,
+``qualitative.png`` (test frames: input | ground-truth depth | baseline | DeLightMono | R | L).
 """
 import dataclasses
 import json
+import math
 import pathlib
 
 import numpy as np
+
+from delightmono_jax.eval.depth_eval import t_interval_half_width
 
 COLUMNS = (("abs_rel", "Abs Rel"), ("sq_rel", "Sq Rel"), ("rmse", "RMSE"), ("rmse_log", "RMSE log"),
            ("a1", "δ<1.25"), ("a2", "δ<1.25²"), ("a3", "δ<1.25³"))
@@ -69,14 +72,27 @@ def ablation_table(rows: dict) -> str:
 
 
 def _mean_change(change: list) -> str:
-  spread = f" ± {np.std(change, ddof=1):.1f}" if len(change) > 1 else ""
-  return f"{np.mean(change):+.1f}{spread} %"
+  """The mean change, ± the changes' standard deviation and the Student-t 95 % interval of the mean (2+ pairs)."""
+  if len(change) < 2:
+    return f"{np.mean(change):+.1f} %"
+  mean, half = np.mean(change), t_interval_half_width(change)
+  return f"{mean:+.1f} ± {np.std(change, ddof=1):.1f} %, CI {mean - half:+.1f} to {mean + half:+.1f}"
+
+
+def sign_test_p(change: list) -> float:
+  """Two-sided exact sign test: the chance, if a row made no difference (each pair equally likely to fall either
+  way), of pairs at least as one-sided as these; ties are left out."""
+  signs = [c < 0 for c in change if c != 0]
+  n, lower = len(signs), sum(signs)
+  tail = sum(math.comb(n, k) for k in range(min(lower, n - lower) + 1)) / 2 ** n
+  return min(1.0, 2 * tail)
 
 
 def paired_table(rows: dict) -> str:
   """Each row against the baseline run of the same seed (one ``train.seed`` gives every row the same depth-net init
-  and batch order): abs_rel's relative change per seed, overall and in the darkest quarter, and its mean (± the
-  changes' standard deviation over two or more pairs); "" when no row has a seed the baseline also ran."""
+  and batch order): abs_rel's relative change per seed, overall and in the darkest quarter; its mean (± the changes'
+  standard deviation and the Student-t 95 % interval of the mean over two or more pairs); in how many pairs the row
+  is lower, with the sign test's p. "" when no row has a seed the baseline also ran."""
   baseline = {run["seed"]: run for run in rows.get(BASELINE, [])}
   lines = []
   for name, runs in rows.items():
@@ -87,7 +103,7 @@ def paired_table(rows: dict) -> str:
     for pick in (overall, darkest):
       change = [100 * (pick(run)["abs_rel"] / pick(base)["abs_rel"] - 1) for run, base in pairs]
       cells += [", ".join(f"seed {run['seed']}: {c:+.1f} %" for (run, _), c in zip(pairs, change)),
-                _mean_change(change), f"{sum(c < 0 for c in change)} of {len(change)}"]
+                _mean_change(change), f"{sum(c < 0 for c in change)} of {len(change)}, p {sign_test_p(change):.3g}"]
     lines.append(f"| {name} | " + " | ".join(cells) + " |")
   if not lines:
     return ""
@@ -254,7 +270,9 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
   paired = paired_table(rows)
   if paired:
     text += ["Paired with the baseline run of the same seed (abs_rel's relative change; the mean ± the changes' "
-             "standard deviation; \"lower\": in how many pairs it is lower):", "", paired, ""]
+             "standard deviation, and the Student-t 95 % interval of the mean; \"lower\": in how many pairs it is "
+             "lower, and the two-sided sign test's p, the chance of pairs at least as one-sided if the row made no "
+             "difference; each row is tested alone, with no correction for the many rows):", "", paired, ""]
   if folder.name == "ablations":
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
   if folder.name == "enhancement":

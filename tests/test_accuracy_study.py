@@ -133,12 +133,22 @@ def test_each_row_is_paired_with_the_baseline_run_of_the_same_seed():
           "enhance_clahe": [_record("enhance_clahe", "clahe", 0.2, seed=3)]}   # no baseline seed 3: no pair
   lines = accuracy_report.paired_table(rows).splitlines()
   assert len(lines) == 3   # the header, its rule and the one row with pairs; seed 2 has no baseline run
-  # the changes' standard deviation: |-10 - 15| / sqrt(2) = 17.7
-  assert lines[2] == ("| delightmono_r18 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 % | 1 of 2 "
-                      "| seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 % | 1 of 2 |")
+  # the changes' standard deviation: |-10 - 15| / sqrt(2) = 17.7; the 95 % interval of the mean, t(0.975, 1 dof) =
+  # 12.706 times 17.68 / sqrt(2) = 158.8 either side; one pair of two lower: as even as two pairs can be, p 1
+  assert lines[2] == ("| delightmono_r18 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 %, CI -156.3 to +161.3 "
+                      "| 1 of 2, p 1 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 %, CI -156.3 to +161.3 "
+                      "| 1 of 2, p 1 |")
   single = accuracy_report.paired_table({k: rows[k][:1] for k in ("monodepth2_r18", "delightmono_r18")})
   assert single.splitlines()[2].split(" | ")[2] == "-10.0 %"   # one pair: no spread
   assert accuracy_report.paired_table({"enhance_clahe": rows["enhance_clahe"]}) == ""
+
+
+def test_the_sign_test_counts_the_pairs_as_one_sided_as_these():
+  # all 4 of 4 lower: 2 * (1/2)^4; 4 of 5: 2 * (1 + 5) / 32; ties are left out, so 3 of 3 lower and one tie: 2 / 8
+  assert accuracy_report.sign_test_p([-1, -2, -3, -4]) == 0.125
+  assert accuracy_report.sign_test_p([-1, -2, -3, -4, 5]) == accuracy_report.sign_test_p([1, 2, 3, 4, -5]) == 0.375
+  assert accuracy_report.sign_test_p([-1, -2, -3, 0.0]) == 0.25
+  assert accuracy_report.sign_test_p([-1, 1]) == 1.0
 
 
 def test_the_machine_record_names_the_cpu_model_and_its_simd_instructions(tmp_path):

@@ -103,15 +103,20 @@ def frame_errors(gt, pred, protocol: Protocol) -> dict:
   return {name: errors[name] for name in METRIC_NAMES}
 
 
+def t_interval_half_width(values) -> np.ndarray:
+  """Half the width of the Student-t 95% interval of the mean over axis 0 (NaN for fewer than 2 values)."""
+  values = np.asarray(values, np.float64)
+  n = len(values)
+  if n < 2:
+    return np.full(values.shape[1:], np.nan)
+  return scipy.stats.t.ppf(0.975, n - 1) * values.std(0, ddof=1) / np.sqrt(n)
+
+
 def mean_and_ci(per_frame: Sequence[dict]) -> tuple[dict, dict]:
   """Means over frames and Student-t 95% intervals ``(lo, hi)`` (NaN for fewer than 2 frames)."""
   values = np.array([[f[name] for name in METRIC_NAMES] for f in per_frame], np.float64)
   mean = values.mean(0)
-  n = len(values)
-  if n > 1:
-    half = scipy.stats.t.ppf(0.975, n - 1) * values.std(0, ddof=1) / np.sqrt(n)
-  else:
-    half = np.full_like(mean, np.nan)
+  half = t_interval_half_width(values)
   return ({name: float(m) for name, m in zip(METRIC_NAMES, mean)},
           {name: (float(m - h), float(m + h)) for name, m, h in zip(METRIC_NAMES, mean, half)})
 
