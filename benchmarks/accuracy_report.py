@@ -88,11 +88,19 @@ def sign_test_p(change: list) -> float:
   return min(1.0, 2 * tail)
 
 
+def pairs_correlation(values: list, baseline_values: list) -> str:
+  """Pearson's r between a row's and the baseline's abs_rel over the seeds they share ("-" below 3 pairs, where r is
+  +-1 whatever the data): how much pairing by seed takes out of the comparison's noise."""
+  if len(values) < 3:
+    return "-"
+  return f"{np.corrcoef(values, baseline_values)[0, 1]:+.2f}"
+
+
 def paired_table(rows: dict) -> str:
   """Each row against the baseline run of the same seed (one ``train.seed`` gives every row the same depth-net init
   and batch order): abs_rel's relative change per seed, overall and in the darkest quarter; its mean (± the changes'
   standard deviation and the Student-t 95 % interval of the mean over two or more pairs); in how many pairs the row
-  is lower, with the sign test's p. "" when no row has a seed the baseline also ran."""
+  is lower, with the sign test's p; the pairs' correlation. "" when no row has a seed the baseline also ran."""
   baseline = {run["seed"]: run for run in rows.get(BASELINE, [])}
   lines = []
   for name, runs in rows.items():
@@ -101,14 +109,16 @@ def paired_table(rows: dict) -> str:
       continue
     cells = []
     for pick in (overall, darkest):
-      change = [100 * (pick(run)["abs_rel"] / pick(base)["abs_rel"] - 1) for run, base in pairs]
+      values, baseline_values = ([pick(r)["abs_rel"] for r in side] for side in zip(*pairs))
+      change = [100 * (v / b - 1) for v, b in zip(values, baseline_values)]
       cells += [", ".join(f"seed {run['seed']}: {c:+.1f} %" for (run, _), c in zip(pairs, change)),
-                _mean_change(change), f"{sum(c < 0 for c in change)} of {len(change)}, p {sign_test_p(change):.3g}"]
+                _mean_change(change), f"{sum(c < 0 for c in change)} of {len(change)}, p {sign_test_p(change):.3g}",
+                pairs_correlation(values, baseline_values)]
     lines.append(f"| {name} | " + " | ".join(cells) + " |")
   if not lines:
     return ""
-  head = ("| row | abs_rel against the baseline, per seed | mean | lower | darkest quarter, per seed | mean | lower |\n"
-          + "|" + " --- |" * 7)
+  head = ("| row | abs_rel against the baseline, per seed | mean | lower | r | darkest quarter, per seed | mean "
+          "| lower | r |\n" + "|" + " --- |" * 9)
   return head + "\n" + "\n".join(lines)
 
 
@@ -272,7 +282,9 @@ def write_study(folder: pathlib.Path, reference: dict, runs_dir: pathlib.Path | 
     text += ["Paired with the baseline run of the same seed (abs_rel's relative change; the mean ± the changes' "
              "standard deviation, and the Student-t 95 % interval of the mean; \"lower\": in how many pairs it is "
              "lower, and the two-sided sign test's p, the chance of pairs at least as one-sided if the row made no "
-             "difference; each row is tested alone, with no correction for the many rows):", "", paired, ""]
+             "difference; each row is tested alone, with no correction for the many rows; r: the correlation of the "
+             "row's and the baseline's abs_rel over the pairs, which pairing needs to be positive to help):", "",
+             paired, ""]
   if folder.name == "ablations":
     text += ["Ablations (the paper's Table 3 layout):", "", ablation_table(rows), ""]
   if folder.name == "enhancement":

@@ -134,13 +134,23 @@ def test_each_row_is_paired_with_the_baseline_run_of_the_same_seed():
   lines = accuracy_report.paired_table(rows).splitlines()
   assert len(lines) == 3   # the header, its rule and the one row with pairs; seed 2 has no baseline run
   # the changes' standard deviation: |-10 - 15| / sqrt(2) = 17.7; the 95 % interval of the mean, t(0.975, 1 dof) =
-  # 12.706 times 17.68 / sqrt(2) = 158.8 either side; one pair of two lower: as even as two pairs can be, p 1
+  # 12.706 times 17.68 / sqrt(2) = 158.8 either side; one pair of two lower: as even as two pairs can be, p 1; two
+  # pairs always correlate +-1, so no r
   assert lines[2] == ("| delightmono_r18 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 %, CI -156.3 to +161.3 "
-                      "| 1 of 2, p 1 | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 %, CI -156.3 to +161.3 "
-                      "| 1 of 2, p 1 |")
+                      "| 1 of 2, p 1 | - | seed 0: -10.0 %, seed 1: +15.0 % | +2.5 ± 17.7 %, CI -156.3 to +161.3 "
+                      "| 1 of 2, p 1 | - |")
   single = accuracy_report.paired_table({k: rows[k][:1] for k in ("monodepth2_r18", "delightmono_r18")})
   assert single.splitlines()[2].split(" | ")[2] == "-10.0 %"   # one pair: no spread
   assert accuracy_report.paired_table({"enhance_clahe": rows["enhance_clahe"]}) == ""
+
+
+def test_the_pairs_correlation_says_whether_a_row_s_seeds_follow_the_baseline_s():
+  baseline = [0.10, 0.08, 0.09]
+  assert accuracy_report.pairs_correlation([0.10, 0.06, 0.08], baseline) == "+1.00"   # 2x - 0.1: a line rising
+  assert accuracy_report.pairs_correlation([0.07, 0.11, 0.09], baseline) == "-1.00"   # 0.17 - x: falling
+  # centred, the baseline is 0.01 (1, -1, 0) and this row 0.01 (1, 0, -1): r = 1 / (sqrt(2) sqrt(2)) = 0.5
+  assert accuracy_report.pairs_correlation([0.10, 0.09, 0.08], baseline) == "+0.50"
+  assert accuracy_report.pairs_correlation([0.10, 0.09], baseline[:2]) == "-"
 
 
 def test_the_sign_test_counts_the_pairs_as_one_sided_as_these():
