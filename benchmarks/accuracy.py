@@ -117,6 +117,10 @@ STUDIES = {
                        "finest scale only, switched on after the depth net has learnt, as the paper writes it "
                        "(no stop-gradient on the clean disparity), or with its clean target and degraded frames "
                        "normalised together (at weight 1 or 0.1)"),
+    "convergence": Study(NOISELESS, (Row("monodepth2_r18_3000_steps", "monodepth2_r18.py", ("train.max_steps=3000",)),),
+                         (4,), COMPARISON,
+                         "has the baseline converged at the budget's 1500 steps? Seed 4 trained twice as long, the "
+                         "same schedule (its first 1500 steps are the main study's seed 4)"),
     "pilot_noisy": Study(NOISY, _pilot_rows([(1, "1e-4")]), (0,), (),
                          "the baseline on the preset's noisy frames: does it learn at all?"),
     "pilot": Study(NOISELESS, _pilot_rows([(3, "1e-4"), (3, "1e-3"), (3, "3e-4")]), (0,), (),
