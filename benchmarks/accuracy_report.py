@@ -2,7 +2,8 @@
 
 Per study folder: ``tables.md`` (the paper's 7 columns, mean and sample standard deviation over seeds, overall and in
 the darkest quarter of ground-truth illumination; each row paired with the baseline run of the same seed, with the
-Student-t interval of the mean change and the sign test's p; the ablation table in the layout of the paper's Table 3),
+Student-t interval of the mean change, the sign test's p and the pairs' correlation; the ablation table in the layout
+of the paper's Table 3),
 ``quartiles.png`` (abs_rel per illumination quartile for each row, bars at the seeds' mean, whiskers at their min and
 max), ``curves.png`` (validation abs_rel against steps) and, where the runs' checkpoints are still on disk,
 ``qualitative.png`` (test frames: input | ground-truth depth | baseline | DeLightMono | R | L).
