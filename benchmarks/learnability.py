@@ -74,8 +74,9 @@ def main(argv=None) -> None:
   parser.add_argument("--width", type=int, default=160)
   args = parser.parse_args(argv)
   offsets = (0, -args.offset, args.offset)
-  cfg = config_lib.load_config(str(pathlib.Path(__file__).resolve().parents[1] / "configs" / "monodepth2_r18.py"), [f"data.frame_offsets={offsets}",
-                                                              f"loss.automask={not args.no_automask}"])
+  config_path = pathlib.Path(__file__).resolve().parents[1] / "configs" / "monodepth2_r18.py"
+  cfg = config_lib.load_config(str(config_path),
+                               [f"data.frame_offsets={offsets}", f"loss.automask={not args.no_automask}"])
   networks = models.build_networks(cfg.model)
   batches = Batches(args)
   first = batches()

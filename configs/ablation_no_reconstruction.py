@@ -6,4 +6,5 @@ from delightmono_jax import config
 
 def get_config() -> config.Config:
   cfg = config.from_file("delightmono_r18")
-  return dataclasses.replace(cfg, name="ablation_no_reconstruction", loss=dataclasses.replace(cfg.loss, use_reconstruction=False))
+  return dataclasses.replace(cfg, name="ablation_no_reconstruction",
+                             loss=dataclasses.replace(cfg.loss, use_reconstruction=False))

@@ -24,8 +24,10 @@ COMMANDS = {
     "configs": ("delightmono_jax.configs_cli", "list the shipped configs (use one with --config NAME)"),
     "train": ("delightmono_jax.train.cli", "train a config (DeLightMono, the baseline or an ablation)"),
     "train-enhancer": ("delightmono_jax.train.enhancer_cli", "train SCI's enhancement network (data.enhance=sci)"),
-    "evaluate": ("delightmono_jax.eval.evaluate_cli", "score a checkpoint, or saved predictions, on a split under a protocol"),
-    "predict": ("delightmono_jax.eval.predict_cli", "run a checkpoint over frames or a video; depth, maps, point clouds"),
+    "evaluate": ("delightmono_jax.eval.evaluate_cli",
+                 "score a checkpoint, or saved predictions, on a split under a protocol"),
+    "predict": ("delightmono_jax.eval.predict_cli",
+                "run a checkpoint over frames or a video; depth, maps, point clouds"),
     "plot": ("delightmono_jax.train.plot_cli", "PNGs of a run's losses and validation metrics over steps"),
     "export": ("delightmono_jax.eval.export_cli", "a checkpoint as a jax.export program or Monodepth2 .pth files"),
 }

@@ -180,7 +180,8 @@ def test_every_problem_of_a_config_is_named_at_once():
 @pytest.mark.parametrize("text, pattern", [
     ("from delightmono_jax import config\n"
      "def get_config():\n  return config.Config(data=config.DataConfig(heigth=3))\n",
-     r"DataConfig has no field 'heigth' \(fields: augment, clahe_clip_limit, clahe_tiles, dataset, enhance, frame_offsets, height"),
+     r"DataConfig has no field 'heigth' \(fields: augment, clahe_clip_limit, clahe_tiles, dataset, enhance, "
+     r"frame_offsets, height"),
     ("def get_config(:\n", r"line 1: "),
     ("x = 1\n", r"defines no get_config\(\)"),
     ("def get_config():\n  return {'name': 'x'}\n", r"get_config\(\) returned a dict, expected a config\.Config"),

@@ -126,8 +126,9 @@ def test_every_naming_round_trips_through_the_flax_params(hf_model, dialect):
   reference = _state_dict(hf_model)
   if dialect == da.detect_dialect(reference):   # transformers 5 names hf, earlier releases hf_hub
     assert set(state_dict) == set(reference)
-    never_used = {"backbone.embeddings.mask_token"} | {f"neck.fusion_stage.layers.0.residual_layer1.convolution{c}.{leaf}"
-                                                        for c in "12" for leaf in ("weight", "bias")}
+    residual = "neck.fusion_stage.layers.0.residual_layer1.convolution"
+    never_used = {"backbone.embeddings.mask_token"}
+    never_used |= {f"{residual}{c}.{leaf}" for c in "12" for leaf in ("weight", "bias")}
     for key, value in state_dict.items():
       if key in never_used:
         assert not value.any()

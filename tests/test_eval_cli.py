@@ -137,8 +137,8 @@ def test_predict_video_with_fixed_and_median_gt_scales(tmp_path, model):
     writer.write(rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8))
   writer.release()
   fixed = tmp_path / "fixed"
-  predict_cli.predict(parse(["--input", str(video_path), "--out", str(fixed), "--scale", "fixed=2.5", "--batch-size", "3"]), cfg,
-                      predictor)
+  predict_cli.predict(parse(["--input", str(video_path), "--out", str(fixed), "--scale", "fixed=2.5",
+                             "--batch-size", "3"]), cfg, predictor)
   gt_dir = tmp_path / "gt"
   gt_dir.mkdir()
   for i in range(3):

@@ -256,8 +256,8 @@ def test_ray_caster_finds_the_first_crossing_of_the_cavity():
   rays = np.stack([(u - k_px[0, 2]) / k_px[0, 0], (v - k_px[1, 2]) / k_px[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
   pose = poses[7].astype(np.float64)
   directions, origin = rays @ pose[:3, :3].T, pose[:3, 3]
-  index = np.asarray(geometry.first_crossing(scene.surface, np.broadcast_to(origin, directions.shape).astype(np.float32),
-                                             directions.astype(np.float32), samples))
+  origins = np.broadcast_to(origin, directions.shape).astype(np.float32)
+  index = np.asarray(geometry.first_crossing(scene.surface, origins, directions.astype(np.float32), samples))
   depth, hit = (np.asarray(a) for a in geometry.refine_crossing(
       scene.surface, np.broadcast_to(origin, directions.shape).astype(np.float32), directions.astype(np.float32),
       index, samples, refinements))

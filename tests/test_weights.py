@@ -148,7 +148,8 @@ def test_state_dict_files_and_checkpoints(tmp_path):
   (tmp_path / "w.bin").write_bytes(b"")
   with pytest.raises(ValueError, match="got suffix '.bin'"):
     weights.load_state_dict(tmp_path / "w.bin")
-  groups = {"depth": {"params": {"x": {"kernel": state_dict["a.weight"]}}, "batch_stats": {"x": {"mean": state_dict["a.bias"]}}}}
+  groups = {"depth": {"params": {"x": {"kernel": state_dict["a.weight"]}},
+                      "batch_stats": {"x": {"mean": state_dict["a.bias"]}}}}
   weights.save_variables(tmp_path / "ckpt", groups)
   assert _equal(weights.load_variables(tmp_path / "ckpt"), groups)
   with pytest.raises(ValueError, match="already exists"):

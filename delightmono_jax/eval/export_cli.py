@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def export_monodepth2(cfg, variables, out) -> list[pathlib.Path]:
   """Writes Monodepth2's four files into the new directory ``out`` -> their paths."""
   if cfg.model.depth_backbone != "resnet":
-    raise ValueError(f"--format monodepth2: the model's depth net is model.depth_backbone={cfg.model.depth_backbone!r}; "
+    raise ValueError(f"--format monodepth2: the model's depth net is "
+                     f"model.depth_backbone={cfg.model.depth_backbone!r}; "
                      "Monodepth2's files hold a ResNet one (export it with --format jax)")
   if tuple(cfg.model.scales) != (0, 1, 2, 3):
     raise ValueError(f"--format monodepth2: model.scales {cfg.model.scales}, but Monodepth2's depth decoder has "

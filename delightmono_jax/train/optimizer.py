@@ -26,7 +26,8 @@ def fixed_leaves(model_cfg) -> Callable[[str, tuple], bool] | None:
 
 def learning_rate_schedule(optim_cfg, steps_per_epoch: int) -> optax.Schedule:
   """``lr * decay_factor ** floor(step / (decay_every_epochs * steps_per_epoch))``."""
-  return optax.exponential_decay(optim_cfg.learning_rate, transition_steps=optim_cfg.decay_every_epochs * steps_per_epoch,
+  return optax.exponential_decay(optim_cfg.learning_rate,
+                                 transition_steps=optim_cfg.decay_every_epochs * steps_per_epoch,
                                  decay_rate=optim_cfg.decay_factor, staircase=True)
 
 

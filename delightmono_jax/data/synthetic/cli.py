@@ -30,8 +30,8 @@ def overrides_from_args(args) -> dict:
 
 
 def run(args) -> int:
-  out = writer.render_dataset(args.out, args.preset, seed=args.seed, overwrite=args.overwrite, progress=True, reuse=False,
-                              split_margin=args.split_margin,
+  out = writer.render_dataset(args.out, args.preset, seed=args.seed, overwrite=args.overwrite, progress=True,
+                              reuse=False, split_margin=args.split_margin,
                               **overrides_from_args(args))
   print(out)
   return 0

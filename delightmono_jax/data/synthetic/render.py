@@ -88,8 +88,9 @@ def render_frame(scene: Scene, pose, height: int, width: int, rng: Optional[np.r
                  spot_model: str = "power") -> dict:
   """Renders one frame from camera-to-world ``pose [4, 4]`` (x right, y down, z forward; mm).
 
-  ``rng``: draws the sensor noise (None: noise-free; numpy's normals are 3x faster than jax.random on CPU). Returns numpy arrays: rgb uint8 [H, W, 3]; image float32 [H, W, 3]
-  (the response before quantisation); depth float32 [H, W] z-depth in mm, 0 where invalid; valid bool [H, W];
+  ``rng``: draws the sensor noise (None: noise-free; numpy's normals are 3x faster than jax.random on CPU).
+  Returns numpy arrays: rgb uint8 [H, W, 3]; image float32 [H, W, 3] (the response before quantisation);
+  depth float32 [H, W] z-depth in mm, 0 where invalid; valid bool [H, W];
   normals [H, W, 3] unit, camera frame, towards the camera; albedo [H, W, 3] linear; shading, specular,
   illumination [H, W]; radiance [H, W, 3] = albedo * illumination.
   """
