@@ -257,10 +257,10 @@ def test_ray_caster_finds_the_first_crossing_of_the_cavity():
   pose = poses[7].astype(np.float64)
   directions, origin = rays @ pose[:3, :3].T, pose[:3, 3]
   origins = np.broadcast_to(origin, directions.shape).astype(np.float32)
-  index = np.asarray(geometry.first_crossing(scene.surface, origins, directions.astype(np.float32), samples))
-  depth, hit = (np.asarray(a) for a in geometry.refine_crossing(
-      scene.surface, np.broadcast_to(origin, directions.shape).astype(np.float32), directions.astype(np.float32),
-      index, samples, refinements))
+  directions32 = directions.astype(np.float32)   # the reference below keeps float64
+  index = np.asarray(geometry.first_crossing(scene.surface, origins, directions32, samples))
+  depth, hit = (np.asarray(a) for a in geometry.refine_crossing(scene.surface, origins, directions32, index, samples,
+                                                                refinements))
   # The march's depths from the exact bracket, h there in float64: the first sample inside the tissue.
   surface = scene.surface
   slope = directions[:, 2] - directions[:, :2] @ surface.tilt
